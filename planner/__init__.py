@@ -1,0 +1,1 @@
+"""CasADi trajectory smoother: arrays in, a flyable Trajectory out."""

@@ -1,0 +1,1 @@
+"""A mock MAVLink autopilot (PX4 and ArduCopter personalities) that closes the loop for tests."""

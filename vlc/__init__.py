@@ -1,0 +1,1 @@
+"""The UAV-MIMO-VLC system model, the MDP and the allocators (pure: no I/O, no clocks)."""
