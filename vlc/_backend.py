@@ -36,3 +36,48 @@ def asarray(x: Any, like: Any = None, dtype: Any = None) -> Any:
     if is_torch(x):
         return x.detach().cpu().numpy()
     return np.asarray(x, dtype=dtype if dtype is not None else np.float64)
+
+
+def shape_of(x: Any) -> tuple[int, ...]:
+    """Shape of a numpy array, torch tensor or array-like, as a tuple."""
+    if is_torch(x):
+        return tuple(x.shape)
+    return tuple(np.shape(x))
+
+
+def all_finite(x: Any) -> bool:
+    """True when every element of ``x`` is finite (numpy or torch)."""
+    if is_torch(x):
+        return bool(torch.isfinite(x).all())
+    return bool(np.all(np.isfinite(np.asarray(x, dtype=float))))
+
+
+def summary(x: Any, limit: int = 6) -> str:
+    """Short printable form of an array for error messages."""
+    a = asarray(x) if is_torch(x) else np.asarray(x)
+    flat = a.reshape(-1)
+    body = np.array2string(flat[:limit], precision=4, separator=", ")
+    more = "" if flat.size <= limit else f" ... ({flat.size} values)"
+    return f"shape {tuple(a.shape)}: {body}{more}"
+
+
+def tune_allocator_for_batches(threshold_bytes: int = 1 << 30) -> bool:
+    """Opt-in, process-wide: keep large freed blocks in the heap instead of returning
+    them to the OS (glibc ``mallopt`` M_MMAP_THRESHOLD / M_TRIM_THRESHOLD).
+
+    Batched torch evaluation on CPU allocates [B, K, K] temporaries of a few MB per call;
+    with glibc's defaults each one is a fresh mmap whose pages fault on first touch, which
+    made ``evaluate_slot`` about 2.4 times slower on the development machine. Training and
+    benchmark scripts call this once at start; the library itself never does. Returns
+    False when the C library has no ``mallopt`` (not glibc).
+    """
+    import ctypes
+
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+        mallopt = libc.mallopt
+    except (OSError, AttributeError):
+        return False
+    m_trim_threshold, m_mmap_threshold = -1, -3
+    return bool(mallopt(m_mmap_threshold, int(threshold_bytes))) and bool(
+        mallopt(m_trim_threshold, int(threshold_bytes)))

@@ -1,0 +1,122 @@
+"""Assembling a flight from a config: parameters, policy, planner, users, LEDs, outputs.
+
+Shared by ``uav-vlc demo`` and ``uav-vlc fly``.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from companion.config import CompanionConfig
+from companion.errors import ConfigError
+
+log = logging.getLogger(__name__)
+
+
+def build_params(cfg: CompanionConfig) -> Any:
+    """vlc SystemParams from the mission section (0 = the profile's value)."""
+    from vlc.params import profile
+
+    p = profile(cfg.mission.profile)
+    changes: dict[str, dict[str, Any]] = {}
+    if cfg.mission.n_leds:
+        changes["led"] = {"n_leds": cfg.mission.n_leds}
+    if cfg.mission.n_users:
+        changes["comm"] = {"n_users": cfg.mission.n_users}
+    if cfg.mission.n_slots:
+        changes["flight"] = {"n_slots": cfg.mission.n_slots}
+    try:
+        return p.with_(**changes) if changes else p
+    except ValueError as exc:
+        raise ConfigError(f"mission: {exc}") from exc
+
+
+def load_policy(spec: str, params: Any) -> tuple[Any, str]:
+    """(allocator, note). ``greedy`` needs nothing else; other specs go through
+    ``vlc.alloc.policy.load_allocator``. A missing committed model is a ConfigError."""
+    if spec == "greedy":
+        from vlc.alloc.baselines import GreedyAllocator
+
+        return GreedyAllocator(params), ""
+    if spec == "random":
+        from vlc.alloc.baselines import RandomAllocator
+
+        return RandomAllocator(params, seed=0), ""
+    try:
+        from vlc.alloc.policy import load_allocator
+    except ImportError as exc:
+        raise ConfigError(f"mission.policy {spec!r}: the policy loader is not available ({exc})") from exc
+    try:
+        return load_allocator(spec, params), ""
+    except (FileNotFoundError, ValueError, KeyError, RuntimeError) as exc:
+        raise ConfigError(f"mission.policy {spec!r} cannot be loaded: {exc}") from exc
+
+
+def build_planner(params: Any) -> Any:
+    from planner import Planner, PlannerConfig
+
+    return Planner(PlannerConfig.from_params(params))
+
+
+class Progress:
+    """Live progress on stdout: one line per slot (overwritten in place on a terminal)."""
+
+    def __init__(self, n_slots: int, stream: Any = None) -> None:
+        self.n = n_slots
+        self.stream = stream or sys.stdout
+        self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
+
+    def phase(self, p: str) -> None:
+        if self.tty:
+            self.stream.write("\n")
+        self.stream.write(f"[{p}]\n")
+        self.stream.flush()
+
+    def slot(self, r: dict[str, Any]) -> None:
+        feas = r.get("feasible")
+        line = (f"slot {r['slot'] + 1:3d}/{self.n}  pos ({r['x_m']:6.1f},{r['y_m']:6.1f},{r['z_m']:5.1f}) m"
+                f"  {r['mode']:<9s} N_a {r['n_active']:2d}  sum rate {_f(r.get('sum_rate_bit_s_hz')):>6s} bit/s/Hz"
+                f"  P {_f(r.get('p_tot_w')):>6s} W  feasible {'yes' if feas else 'no ' if feas is not None else '?'}"
+                f"  {r['allocator']}{' (fallback: ' + r['fallback'] + ')' if r.get('fallback') else ''}")
+        if self.tty:
+            self.stream.write("\r" + line[:180].ljust(180))
+        else:
+            self.stream.write(line + "\n")
+        self.stream.flush()
+
+
+def _f(v: Any) -> str:
+    return f"{v:.2f}" if isinstance(v, int | float) and math.isfinite(v) else "-"
+
+
+def write_summary(out: Path, summary: dict[str, Any]) -> Path:
+    def clean(v: Any) -> Any:
+        if isinstance(v, dict):
+            return {k: clean(x) for k, x in v.items()}
+        if isinstance(v, list | tuple):
+            return [clean(x) for x in v]
+        if isinstance(v, np.generic):
+            v = v.item()
+        if isinstance(v, float) and not math.isfinite(v):
+            return None
+        return v
+
+    p = out / "summary.json"
+    p.write_text(json.dumps(clean(summary), indent=2, sort_keys=True) + "\n")
+    return p
+
+
+def tlog_track(out: Path) -> np.ndarray:
+    from companion.analyze import tlog_flight
+
+    tl = out / "flight.tlog"
+    if not tl.exists():
+        return np.zeros((0, 3))
+    return tlog_flight(tl)["_track"]

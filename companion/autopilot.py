@@ -1,0 +1,190 @@
+"""Talking to the autopilot: heartbeat, commands with acknowledgement, modes, setpoints.
+
+:class:`Autopilot` combines the link, the :class:`~companion.vehicle.VehicleState` and
+the mission :class:`~companion.clock.Clock`. Commands are COMMAND_LONG with retries (the
+``confirmation`` field counts them); a refusal raises
+:class:`~companion.errors.CommandError` with the result, the command and its parameters.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import math
+import time
+from typing import Any
+
+import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+from companion.clock import Clock
+from companion.errors import CommandError, LinkTimeout
+from companion.frames import enu_to_ned
+from companion.link import MavlinkLink
+from companion.vehicle import Flavor, VehicleState
+
+log = logging.getLogger(__name__)
+
+# Position + velocity used; acceleration, yaw and yaw rate ignored (MAVLink POSITION_TARGET_TYPEMASK).
+TYPE_MASK_POS_VEL = (
+    mavlink2.POSITION_TARGET_TYPEMASK_AX_IGNORE | mavlink2.POSITION_TARGET_TYPEMASK_AY_IGNORE
+    | mavlink2.POSITION_TARGET_TYPEMASK_AZ_IGNORE | mavlink2.POSITION_TARGET_TYPEMASK_YAW_IGNORE
+    | mavlink2.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE)
+
+
+def _result_name(r: int) -> str:
+    e = mavlink2.enums["MAV_RESULT"].get(r)
+    return e.name.removeprefix("MAV_RESULT_") if e else str(r)
+
+
+def _cmd_name(c: int) -> str:
+    e = mavlink2.enums["MAV_CMD"].get(c)
+    return e.name if e else str(c)
+
+
+class Autopilot:
+    """Commands and setpoints towards one autopilot over one link."""
+
+    def __init__(self, link: MavlinkLink, state: VehicleState, clock: Clock, *,
+                 command_timeout_s: float = 1.5, command_retries: int = 3) -> None:
+        self.link = link
+        self.state = state
+        self.clock = clock
+        self.command_timeout_s = command_timeout_s
+        self.command_retries = command_retries
+        self._t0 = time.monotonic()
+        self.setpoints_sent = 0
+
+    @property
+    def flavor(self) -> Flavor:
+        if self.state.flavor is None:
+            raise LinkTimeout("no autopilot heartbeat yet")
+        return self.state.flavor
+
+    @property
+    def mav(self) -> Any:
+        return self.link.mav
+
+    def _boot_ms(self) -> int:
+        return int((time.monotonic() - self._t0) * 1000 * self.clock.speedup) & 0xFFFFFFFF
+
+    # --- heartbeat -------------------------------------------------------------------
+    def send_heartbeat(self) -> None:
+        self.link.send(self.mav.heartbeat_encode(
+            mavlink2.MAV_TYPE_ONBOARD_CONTROLLER, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0,
+            mavlink2.MAV_STATE_ACTIVE))
+
+    async def heartbeat_loop(self, period_s: float = 1.0) -> None:
+        """Our heartbeat at 1 Hz (mission time) from the first second, forever."""
+        while True:
+            self.send_heartbeat()
+            await self.clock.sleep(period_s)
+
+    async def wait_heartbeat(self, timeout_s: float) -> None:
+        """Wait (mission seconds) for the first autopilot heartbeat."""
+        try:
+            async with self.clock.timeout(timeout_s):
+                while self.state.flavor is None:
+                    self.state.heartbeat_event.clear()
+                    await self.state.heartbeat_event.wait()
+        except TimeoutError:
+            raise LinkTimeout(f"no autopilot heartbeat within {timeout_s:g} s on {self.link.endpoint}") from None
+
+    # --- commands --------------------------------------------------------------------
+    async def command(self, command: int, *params: float, timeout_s: float | None = None,
+                      retries: int | None = None, accept_in_progress: bool = True) -> int:
+        """COMMAND_LONG with retries; returns MAV_RESULT_ACCEPTED or raises CommandError."""
+        p = [float(x) for x in params] + [0.0] * (7 - len(params))
+        tmo = self.command_timeout_s if timeout_s is None else timeout_s
+        n = self.command_retries if retries is None else retries
+        for attempt in range(n):
+            fut = self.state.expect_ack(command)
+            self.link.send(self.mav.command_long_encode(
+                self.state.target_system, self.state.target_component, command, attempt, *p))
+            try:
+                ack = await self.clock.wait_for(fut, tmo)
+            except TimeoutError:
+                continue
+            if ack.result == mavlink2.MAV_RESULT_ACCEPTED:
+                return ack.result
+            if ack.result == mavlink2.MAV_RESULT_IN_PROGRESS and accept_in_progress:
+                return ack.result
+            raise CommandError(_result_name(ack.result), _cmd_name(command), tuple(p))
+        raise CommandError("TIMEOUT", _cmd_name(command), tuple(p))
+
+    async def set_message_interval(self, msg_id: int, rate_hz: float) -> bool:
+        """Ask for a message at ``rate_hz`` (mission time); False if refused."""
+        try:
+            await self.command(mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / rate_hz)
+            return True
+        except CommandError as exc:
+            log.warning("rate of message %d not set: %s", msg_id, exc.result)
+            return False
+
+    async def request_message(self, msg_id: int) -> bool:
+        try:
+            await self.command(mavlink2.MAV_CMD_REQUEST_MESSAGE, msg_id)
+            return True
+        except CommandError as exc:
+            log.warning("message %d not sent on request: %s", msg_id, exc.result)
+            return False
+
+    async def set_mode(self, custom_mode: int) -> None:
+        await self.command(mavlink2.MAV_CMD_DO_SET_MODE, *self.flavor.set_mode_params(custom_mode))
+
+    async def arm(self, arm: bool = True) -> None:
+        await self.command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1.0 if arm else 0.0)
+
+    async def takeoff(self, altitude_m: float) -> None:
+        """NAV_TAKEOFF to ``altitude_m`` above home (ArduPilot semantics: p7 relative)."""
+        await self.command(mavlink2.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, 0, 0, altitude_m)
+
+    async def land(self) -> None:
+        """Land where we are: LAND mode (ArduPilot) / AUTO.LAND (PX4)."""
+        try:
+            await self.set_mode(self.flavor.land_mode)
+        except CommandError:
+            await self.command(mavlink2.MAV_CMD_NAV_LAND, 0, 0, 0, math.nan, math.nan, math.nan, math.nan)
+
+    async def return_to_launch(self) -> None:
+        try:
+            await self.set_mode(self.flavor.rtl_mode)
+        except CommandError:
+            await self.command(mavlink2.MAV_CMD_NAV_RETURN_TO_LAUNCH)
+
+    # --- setpoints -------------------------------------------------------------------
+    def send_setpoint(self, pos_enu_m: Any, vel_enu_m_s: Any) -> None:
+        """SET_POSITION_TARGET_LOCAL_NED with position and velocity feed-forward (ENU in)."""
+        n = enu_to_ned(pos_enu_m)
+        v = enu_to_ned(vel_enu_m_s)
+        if not (np.all(np.isfinite(n)) and np.all(np.isfinite(v))):
+            log.error("non-finite setpoint %s %s not sent", n, v)
+            return
+        self.link.send(self.mav.set_position_target_local_ned_encode(
+            self._boot_ms(), self.state.target_system, self.state.target_component,
+            mavlink2.MAV_FRAME_LOCAL_NED, TYPE_MASK_POS_VEL,
+            float(n[0]), float(n[1]), float(n[2]), float(v[0]), float(v[1]), float(v[2]),
+            0.0, 0.0, 0.0, 0.0, 0.0))
+        self.setpoints_sent += 1
+
+
+async def wait_for_condition(state: VehicleState, clock: Clock, cond: Any, timeout_s: float,
+                             what: str) -> None:
+    """Wait until ``cond()`` holds, re-checking on every position or heartbeat update."""
+    try:
+        async with clock.timeout(timeout_s):
+            while not cond():
+                state.position_event.clear()
+                state.heartbeat_event.clear()
+                waiters = [asyncio.ensure_future(state.position_event.wait()),
+                           asyncio.ensure_future(state.heartbeat_event.wait())]
+                try:
+                    await asyncio.wait(waiters, return_when=asyncio.FIRST_COMPLETED)
+                finally:
+                    for w in waiters:
+                        w.cancel()
+                        with contextlib.suppress(asyncio.CancelledError):
+                            await w
+    except TimeoutError:
+        raise LinkTimeout(f"timed out after {timeout_s:g} s waiting for {what}") from None

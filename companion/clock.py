@@ -1,0 +1,51 @@
+"""Mission time: wall time scaled by a speed-up factor.
+
+The mock autopilot's simulated time runs ``speedup`` times faster than wall time; the
+companion runs its slots, setpoint stream and timeouts on the same scaled clock so that
+"1 s slot" and "3 s link-loss timeout" mean the same thing on both sides. On a real
+vehicle ``speedup`` is 1.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from contextlib import AbstractAsyncContextManager
+
+
+class Clock:
+    """Monotonic mission clock in seconds of (simulated) time.
+
+    ``now()`` starts at 0 when the clock is made; ``sleep(dt)`` sleeps ``dt`` mission
+    seconds (``dt / speedup`` wall seconds).
+    """
+
+    def __init__(self, speedup: float = 1.0) -> None:
+        if not speedup > 0 or speedup != speedup or speedup == float("inf"):
+            raise ValueError(f"Clock speedup must be a finite number > 0, got {speedup!r}")
+        self.speedup = float(speedup)
+        self._t0 = time.monotonic()
+
+    def now(self) -> float:
+        """Mission seconds since the clock was made."""
+        return (time.monotonic() - self._t0) * self.speedup
+
+    def wall(self, dt_s: float) -> float:
+        """Mission seconds -> wall seconds."""
+        return dt_s / self.speedup
+
+    async def sleep(self, dt_s: float) -> None:
+        """Sleep ``dt_s`` mission seconds (0 or negative: yield once)."""
+        await asyncio.sleep(max(0.0, dt_s) / self.speedup)
+
+    async def sleep_until(self, t_s: float) -> None:
+        """Sleep until ``now() >= t_s``."""
+        await self.sleep(t_s - self.now())
+
+    def timeout(self, dt_s: float) -> AbstractAsyncContextManager[None]:
+        """``async with clock.timeout(3.0):`` - raises TimeoutError after 3 mission seconds."""
+        return asyncio.timeout(max(0.0, dt_s) / self.speedup)
+
+    async def wait_for(self, aw, dt_s: float):  # type: ignore[no-untyped-def]
+        """``asyncio.wait_for`` with a timeout in mission seconds."""
+        return await asyncio.wait_for(aw, max(0.0, dt_s) / self.speedup)

@@ -1,0 +1,324 @@
+"""Companion configuration: one TOML file, validated once at start.
+
+Every option lives in a frozen dataclass section (``[link]``, ``[mission]``, ``[leds]``,
+``[mqtt]``, ``[users]``, ``[log]``); ``examples/companion.toml`` lists them all with
+their defaults. A bad file or value raises :class:`~companion.errors.ConfigError` with a
+one-line message naming the key (``mqtt.qos must be 0, 1 or 2, got 5``); the CLI turns
+it into exit status 2. ``to_toml()`` prints the effective values (``--print-config``).
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field, fields, replace
+from pathlib import Path
+from typing import Any, get_type_hints
+
+from companion.errors import ConfigError
+
+
+def _err(section: str, key: str, msg: str, value: Any) -> ConfigError:
+    return ConfigError(f"{section}.{key} {msg}, got {value!r}")
+
+
+@dataclass(frozen=True)
+class LinkConfig:
+    """MAVLink link to the autopilot."""
+
+    url: str = "udpin://0.0.0.0:14540"  # MAVSDK or pymavlink URL form
+    system_id: int = 0  # our MAVLink system id; 0 = the autopilot's own (usual for onboard)
+    component_id: int = 191  # MAV_COMP_ID_ONBOARD_COMPUTER
+    target_system: int = 0  # 0 = the first autopilot heard
+    target_component: int = 1
+    heartbeat_timeout_s: float = 3.0  # link considered lost after this long without heartbeat
+    connect_timeout_s: float = 60.0  # wait this long for the first autopilot heartbeat
+    reconnect_backoff_min_s: float = 0.5
+    reconnect_backoff_max_s: float = 8.0
+    command_timeout_s: float = 1.5  # per COMMAND_LONG attempt
+    command_retries: int = 3
+    telemetry_rate_hz: float = 20.0  # LOCAL_POSITION_NED / ATTITUDE rate requested
+    status_rate_hz: float = 2.0  # SYS_STATUS / BATTERY_STATUS / EXTENDED_SYS_STATE rate
+    signing_key_file: str = ""  # MAVLink 2 signing key: 64 hex chars, 32 raw bytes or a passphrase
+    signing_link_id: int = 0
+    forward_url: str = ""  # optional ground-station forward (e.g. udpout://192.168.1.10:14550)
+
+    def __post_init__(self) -> None:
+        s = "link"
+        if not self.url:
+            raise _err(s, "url", "must not be empty", self.url)
+        for k in ("system_id", "target_system"):
+            if not 0 <= getattr(self, k) <= 255:
+                raise _err(s, k, "must be in 0..255", getattr(self, k))
+        for k in ("component_id", "target_component"):
+            if not 0 <= getattr(self, k) <= 255:
+                raise _err(s, k, "must be in 0..255", getattr(self, k))
+        for k in ("heartbeat_timeout_s", "connect_timeout_s", "reconnect_backoff_min_s",
+                  "reconnect_backoff_max_s", "command_timeout_s", "telemetry_rate_hz",
+                  "status_rate_hz"):
+            _positive(s, k, getattr(self, k))
+        if self.reconnect_backoff_max_s < self.reconnect_backoff_min_s:
+            raise _err(s, "reconnect_backoff_max_s", "must be >= reconnect_backoff_min_s",
+                       self.reconnect_backoff_max_s)
+        if self.command_retries < 1:
+            raise _err(s, "command_retries", "must be >= 1", self.command_retries)
+        if not 0 <= self.signing_link_id <= 255:
+            raise _err(s, "signing_link_id", "must be in 0..255", self.signing_link_id)
+
+
+@dataclass(frozen=True)
+class MissionConfig:
+    """What to fly and how to decide."""
+
+    profile: str = "physical"  # vlc.params profile
+    n_leds: int = 0  # 0 = the profile's N
+    n_users: int = 0  # 0 = the profile's K
+    n_slots: int = 0  # 0 = the profile's L
+    policy: str = "meta-sac"  # meta-sac | sac | greedy | random | oracle | a policy file
+    seed: int = 0  # seeds simulated users and CSI errors
+    auto_arm: bool = False  # arm and take off by ourselves (otherwise wait for the pilot)
+    land_at_end: bool = True  # land at home after the last slot
+    setpoint_rate_hz: float = 20.0  # setpoint stream rate (>= 10)
+    prestream_s: float = 1.5  # stream setpoints this long before asking for OFFBOARD/GUIDED
+    slot_budget_ms: float = 300.0  # allocator budget per slot; overrun -> greedy for the slot
+    low_battery_pct: float = 20.0  # remaining capacity that triggers return-home
+    home_tolerance_m: float = 1.0  # "back home" means within this of the launch point
+    takeoff_timeout_s: float = 60.0
+
+    def __post_init__(self) -> None:
+        s = "mission"
+        if self.profile not in ("physical", "paper"):
+            raise _err(s, "profile", "must be 'physical' or 'paper'", self.profile)
+        for k in ("n_leds", "n_users"):
+            if getattr(self, k) < 0:
+                raise _err(s, k, "must be >= 0 (0 = profile default)", getattr(self, k))
+        if self.n_slots < 0 or self.n_slots == 1:
+            raise _err(s, "n_slots", "must be 0 (profile default) or >= 2", self.n_slots)
+        if not self.policy:
+            raise _err(s, "policy", "must not be empty", self.policy)
+        if not 10.0 <= self.setpoint_rate_hz <= 200.0:
+            raise _err(s, "setpoint_rate_hz", "must be in [10, 200]", self.setpoint_rate_hz)
+        for k in ("prestream_s", "slot_budget_ms", "home_tolerance_m", "takeoff_timeout_s"):
+            _positive(s, k, getattr(self, k))
+        if not 0.0 <= self.low_battery_pct < 100.0:
+            raise _err(s, "low_battery_pct", "must be in [0, 100)", self.low_battery_pct)
+
+
+@dataclass(frozen=True)
+class LedConfig:
+    """The LED driver."""
+
+    driver: str = "simulation"  # simulation | null | serial
+    serial_port: str = ""  # e.g. /dev/ttyUSB0 (driver = serial)
+    serial_baud: int = 115200
+
+    def __post_init__(self) -> None:
+        if self.driver not in ("simulation", "null", "serial"):
+            raise _err("leds", "driver", "must be 'simulation', 'null' or 'serial'", self.driver)
+        if self.driver == "serial" and not self.serial_port:
+            raise _err("leds", "serial_port", "must be set when driver = 'serial'", self.serial_port)
+        if self.serial_baud <= 0:
+            raise _err("leds", "serial_baud", "must be > 0", self.serial_baud)
+
+
+@dataclass(frozen=True)
+class MqttConfig:
+    """Telemetry and user reports over MQTT (aiomqtt)."""
+
+    enabled: bool = False
+    host: str = "127.0.0.1"
+    port: int = 1883
+    username: str = ""
+    password: str = ""
+    client_id: str = ""  # empty = uavvlc-<sysid>
+    topic_prefix: str = "uavvlc"  # topics <prefix>/<sysid>/state, /slot, /status
+    qos: int = 0  # QoS of state and slot messages (status is always QoS 1, retained)
+    state_rate_hz: float = 2.0
+    queue_size: int = 256  # bounded outgoing queue; overflow drops the oldest (counted)
+    keepalive_s: int = 10
+    reconnect_backoff_min_s: float = 0.5
+    reconnect_backoff_max_s: float = 10.0
+    reports_topic: str = ""  # empty = <prefix>/<sysid>/reports (users source = mqtt)
+
+    def __post_init__(self) -> None:
+        s = "mqtt"
+        if not 1 <= self.port <= 65535:
+            raise _err(s, "port", "must be in 1..65535", self.port)
+        if self.qos not in (0, 1, 2):
+            raise _err(s, "qos", "must be 0, 1 or 2", self.qos)
+        _positive(s, "state_rate_hz", self.state_rate_hz)
+        if self.queue_size < 1:
+            raise _err(s, "queue_size", "must be >= 1", self.queue_size)
+        if self.keepalive_s < 1:
+            raise _err(s, "keepalive_s", "must be >= 1", self.keepalive_s)
+        _positive(s, "reconnect_backoff_min_s", self.reconnect_backoff_min_s)
+        if self.reconnect_backoff_max_s < self.reconnect_backoff_min_s:
+            raise _err(s, "reconnect_backoff_max_s", "must be >= reconnect_backoff_min_s",
+                       self.reconnect_backoff_max_s)
+        for k in ("topic_prefix", "reports_topic"):
+            v = getattr(self, k)
+            if any(c in v for c in "#+") or v.startswith("/"):
+                raise _err(s, k, "must not contain '#' or '+' or start with '/'", v)
+
+
+@dataclass(frozen=True)
+class UsersConfig:
+    """Where user positions / CSI come from."""
+
+    source: str = "simulated"  # simulated | mqtt
+    report_max_age_s: float = 3.0  # older reports are stale and dropped
+    max_range_m: float = 1000.0  # reports farther from home are out of range
+    max_csi: float = 1e-2  # a LoS gain above this is physically impossible (out of range)
+
+    def __post_init__(self) -> None:
+        if self.source not in ("simulated", "mqtt"):
+            raise _err("users", "source", "must be 'simulated' or 'mqtt'", self.source)
+        for k in ("report_max_age_s", "max_range_m", "max_csi"):
+            _positive("users", k, getattr(self, k))
+
+
+@dataclass(frozen=True)
+class LogConfig:
+    """Flight logs."""
+
+    dir: str = "flights"  # a new sub-directory per flight (fly); demo writes into --out
+    tlog: bool = True
+    plots: bool = True
+    level: str = "INFO"
+
+    def __post_init__(self) -> None:
+        if self.level.upper() not in ("DEBUG", "INFO", "WARNING", "ERROR"):
+            raise _err("log", "level", "must be DEBUG, INFO, WARNING or ERROR", self.level)
+
+
+@dataclass(frozen=True)
+class CompanionConfig:
+    """The whole configuration."""
+
+    link: LinkConfig = field(default_factory=LinkConfig)
+    mission: MissionConfig = field(default_factory=MissionConfig)
+    leds: LedConfig = field(default_factory=LedConfig)
+    mqtt: MqttConfig = field(default_factory=MqttConfig)
+    users: UsersConfig = field(default_factory=UsersConfig)
+    log: LogConfig = field(default_factory=LogConfig)
+
+    def with_(self, **sections: dict[str, Any]) -> CompanionConfig:
+        """Copy with values replaced, validated like the file: ``cfg.with_(link={"url": u})``."""
+        return from_dict(_merge(to_dict(self), sections))
+
+    def to_toml(self) -> str:
+        """The effective configuration as TOML (every key, in file order)."""
+        lines: list[str] = []
+        for sec in fields(self):
+            lines.append(f"[{sec.name}]")
+            obj = getattr(self, sec.name)
+            for f in fields(obj):
+                lines.append(f"{f.name} = {_toml_value(getattr(obj, f.name))}")
+            lines.append("")
+        return "\n".join(lines)
+
+
+SECTIONS: dict[str, type] = {
+    "link": LinkConfig, "mission": MissionConfig, "leds": LedConfig,
+    "mqtt": MqttConfig, "users": UsersConfig, "log": LogConfig,
+}
+
+
+def _positive(section: str, key: str, v: Any) -> None:
+    if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+        raise _err(section, key, "must be a finite number > 0", v)
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int | float):
+        return repr(v)
+    s = str(v).replace("\\", "\\\\").replace('"', '\\"')
+    return f'"{s}"'
+
+
+def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    out = {k: dict(v) for k, v in base.items()}
+    for sec, vals in over.items():
+        if sec not in SECTIONS:
+            raise ConfigError(f"unknown config section [{sec}]; known: {', '.join(SECTIONS)}")
+        if not isinstance(vals, dict):
+            raise ConfigError(f"[{sec}] must be a table, got {vals!r}")
+        out.setdefault(sec, {}).update(vals)
+    return out
+
+
+def to_dict(cfg: CompanionConfig) -> dict[str, dict[str, Any]]:
+    return {s.name: {f.name: getattr(getattr(cfg, s.name), f.name)
+                     for f in fields(getattr(cfg, s.name))} for s in fields(cfg)}
+
+
+def _coerce(section: str, key: str, typ: Any, v: Any) -> Any:
+    if typ is bool:
+        if not isinstance(v, bool):
+            raise _err(section, key, "must be true or false", v)
+        return v
+    if typ is int:
+        if isinstance(v, bool) or not isinstance(v, int):
+            raise _err(section, key, "must be an integer", v)
+        return v
+    if typ is float:
+        if isinstance(v, bool) or not isinstance(v, int | float):
+            raise _err(section, key, "must be a number", v)
+        if not math.isfinite(v):
+            raise _err(section, key, "must be finite", v)
+        return float(v)
+    if typ is str:
+        if not isinstance(v, str):
+            raise _err(section, key, "must be a string", v)
+        return v
+    return v
+
+
+def from_dict(d: dict[str, Any]) -> CompanionConfig:
+    """Build and validate a config from nested dicts; unknown keys are errors."""
+    kwargs: dict[str, Any] = {}
+    for sec, vals in d.items():
+        if sec not in SECTIONS:
+            raise ConfigError(f"unknown config section [{sec}]; known: {', '.join(SECTIONS)}")
+        if not isinstance(vals, dict):
+            raise ConfigError(f"[{sec}] must be a table, got {vals!r}")
+        typ = SECTIONS[sec]
+        hints = get_type_hints(typ)
+        valid = {f.name for f in fields(typ)}
+        clean: dict[str, Any] = {}
+        for k, v in vals.items():
+            if k not in valid:
+                raise ConfigError(f"unknown config key {sec}.{k}")
+            clean[k] = _coerce(sec, k, hints[k], v)
+        try:
+            kwargs[sec] = typ(**clean)
+        except ConfigError:
+            raise
+        except (TypeError, ValueError) as exc:
+            raise ConfigError(f"[{sec}]: {exc}") from exc
+    return CompanionConfig(**kwargs)
+
+
+def load(path: str | Path | None, overrides: dict[str, dict[str, Any]] | None = None) -> CompanionConfig:
+    """Load a TOML file (or defaults when ``path`` is None) and apply CLI overrides."""
+    data: dict[str, Any] = {}
+    if path is not None:
+        p = Path(path)
+        try:
+            text = p.read_text()
+        except OSError as exc:
+            raise ConfigError(f"cannot read config file {str(p)!r}: {exc.strerror}") from exc
+        try:
+            data = tomllib.loads(text)
+        except tomllib.TOMLDecodeError as exc:
+            raise ConfigError(f"config file {str(p)!r} is not valid TOML: {exc}") from exc
+    cfg = from_dict(data)
+    if overrides:
+        cfg = from_dict(_merge(to_dict(cfg), {k: v for k, v in overrides.items() if v}))
+    return cfg
+
+
+__all__ = ["CompanionConfig", "LedConfig", "LinkConfig", "LogConfig", "MissionConfig",
+           "MqttConfig", "UsersConfig", "from_dict", "load", "replace", "to_dict"]

@@ -1,0 +1,222 @@
+"""``uav-vlc demo``: a whole mission against the bundled mock autopilot, on loopback.
+
+Starts ``python -m sitl_mock`` as its own process (UDP on 127.0.0.1, or a pseudo-terminal
+serial link with ``--link pty``), flies the companion against it over real MAVLink with
+simulated users and the chosen policy, lands at home, and writes into ``--out``:
+``flight.tlog``, ``slots.parquet`` (+ the crash-safe ``slots.jsonl``), ``events.jsonl``,
+``summary.json``, ``trajectory_3d.png``, ``power.png``, ``rates.png`` and ``mock.log``.
+Exit status 0 only when the mission completed and the vehicle is back home and disarmed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import logging
+import os
+import re
+import signal
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+log = logging.getLogger(__name__)
+
+DEFAULT_SPEEDUP = 5.0
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", default="demo-out", help="output directory (default demo-out)")
+    p.add_argument("--flavor", choices=("px4", "ardupilot"), default="px4")
+    p.add_argument("--leds", type=int, default=0, metavar="N", help="LEDs N (default: the profile's)")
+    p.add_argument("--users", type=int, default=0, metavar="K", help="users K (default: the profile's)")
+    p.add_argument("--slots", type=int, default=0, metavar="L", help="slots L (default: the profile's)")
+    p.add_argument("--speedup", type=float, default=DEFAULT_SPEEDUP, metavar="X",
+                   help=f"sim time runs X times wall time (default {DEFAULT_SPEEDUP:g})")
+    p.add_argument("--policy", default="meta-sac", help="FILE | meta-sac | sac | greedy | random")
+    p.add_argument("--profile", choices=("physical", "paper"), default="physical")
+    p.add_argument("--seed", type=int, default=0, help="seed of the simulated users")
+    p.add_argument("--link", choices=("udp", "pty"), default="udp",
+                   help="MAVLink transport to the mock: UDP on loopback or a pseudo-terminal")
+    p.add_argument("--config", default=None, help="companion TOML config (link.url is set by the demo)")
+    p.add_argument("--mock-arg", action="append", default=[], metavar="ARG",
+                   help="extra argument for the mock (repeatable), e.g. --mock-arg=--fault-link-drop=20:5")
+    p.add_argument("--no-plots", action="store_true")
+    p.add_argument("--quiet", action="store_true", help="no per-slot progress lines")
+
+
+class MockProcess:
+    """The mock autopilot as a child process; ``url`` is the companion's end of the link."""
+
+    def __init__(self, argv: list[str], log_path: Path) -> None:
+        self.argv = argv
+        self.log_path = log_path
+        self.proc: asyncio.subprocess.Process | None = None
+        self.url = ""
+        self.ready_line = ""
+        self.links: list[str] = []
+        self.pty_path = ""
+        self._drain: asyncio.Task[None] | None = None
+
+    async def start(self, link: str, timeout_s: float = 30.0) -> str:
+        self._log = open(self.log_path, "wb")  # noqa: SIM115 - closed in stop()
+        self.proc = await asyncio.create_subprocess_exec(
+            *self.argv, stdout=asyncio.subprocess.PIPE, stderr=self._log,
+            env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        assert self.proc.stdout is not None
+        pty_path = ""
+        try:
+            async with asyncio.timeout(timeout_s):
+                while True:
+                    raw = await self.proc.stdout.readline()
+                    if not raw:
+                        raise RuntimeError(f"mock autopilot exited early (status {await self.proc.wait()}); "
+                                           f"see {self.log_path}")
+                    line = raw.decode(errors="replace").strip()
+                    self._log.write(raw)
+                    m = re.match(r"sitl_mock: pty (\S+)", line)
+                    if m:
+                        pty_path = m.group(1)
+                    if line.startswith("sitl_mock: ready"):
+                        self.ready_line = line
+                        break
+        except TimeoutError:
+            raise RuntimeError(f"mock autopilot not ready within {timeout_s:g} s; see {self.log_path}") from None
+        self._drain = asyncio.create_task(self._drain_stdout())
+        m = re.search(r"links=(\S+)", self.ready_line)
+        self.links = m.group(1).split(",") if m else []
+        self.pty_path = pty_path
+        if link == "pty":
+            if not pty_path:
+                raise RuntimeError(f"mock did not print its pty path: {self.ready_line!r}")
+            self.url = f"serial://{pty_path}:921600"
+        else:
+            udp = [u for u in self.links if u.startswith("udpin://")]
+            if not udp:
+                raise RuntimeError(f"mock has no udpin link: {self.ready_line!r}")
+            hostport = udp[0].removeprefix("udpin://")
+            self.url = f"udpout://{hostport}"
+        return self.url
+
+    async def _drain_stdout(self) -> None:
+        assert self.proc is not None and self.proc.stdout is not None
+        while True:
+            raw = await self.proc.stdout.readline()
+            if not raw:
+                return
+            self._log.write(raw)
+
+    async def stop(self, timeout_s: float = 5.0) -> int | None:
+        if self.proc is None:
+            return None
+        if self.proc.returncode is None:
+            with contextlib.suppress(ProcessLookupError):
+                self.proc.send_signal(signal.SIGTERM)
+            try:
+                async with asyncio.timeout(timeout_s):
+                    await self.proc.wait()
+            except TimeoutError:
+                self.proc.kill()
+                await self.proc.wait()
+        if self._drain is not None:
+            self._drain.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await self._drain
+        self._log.close()
+        return self.proc.returncode
+
+
+def mock_argv(flavor: str, speedup: float, link: str, extra: list[str], profile: str = "physical") -> list[str]:
+    """The command line that starts the bundled mock (its own process, loopback only)."""
+    mav = "pty" if link == "pty" else "udpin://127.0.0.1:0"
+    return [sys.executable, "-m", "sitl_mock", "--flavor", flavor, "--mavlink", mav, "--sysid", "1",
+            "--speedup", repr(float(speedup)), "--profile", profile, *extra]
+
+
+async def run_demo(args: argparse.Namespace) -> tuple[int, dict[str, Any]]:
+    from companion import config as cfgmod
+    from companion.app import (
+        Progress,
+        build_params,
+        build_planner,
+        load_policy,
+        tlog_track,
+        write_summary,
+    )
+    from companion.clock import Clock
+    from companion.leds import SimulationLedDriver
+    from companion.mission import Companion
+    from companion.plots import plot_flight
+    from companion.users import SimulatedUsers
+    from vlc.alloc.baselines import GreedyAllocator
+
+    if not args.speedup > 0:
+        raise cfgmod.ConfigError(f"--speedup must be > 0, got {args.speedup!r}")
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    for old in ("flight.tlog", "slots.jsonl", "events.jsonl", "slots.parquet", "summary.json"):
+        (out / old).unlink(missing_ok=True)
+    overrides: dict[str, dict[str, Any]] = {
+        "mission": {"profile": args.profile, "n_leds": args.leds, "n_users": args.users,
+                    "n_slots": args.slots, "policy": args.policy, "seed": args.seed, "auto_arm": True},
+    }
+    cfg = cfgmod.load(args.config, overrides)
+    params = build_params(cfg)
+    t_start = time.monotonic()
+    allocator, _ = load_policy(cfg.mission.policy, params)
+    planner = build_planner(params)
+    users = SimulatedUsers(params, seed=cfg.mission.seed)
+    mock = MockProcess(mock_argv(args.flavor, args.speedup, args.link, args.mock_arg, args.profile),
+                       out / "mock.log")
+    progress = Progress(params.flight.n_slots)
+    if not args.quiet:
+        print(f"uav-vlc demo: {args.flavor} mock, {params.led.n_leds} LEDs, {params.comm.n_users} users, "
+              f"{params.flight.n_slots} slots, policy {getattr(allocator, 'name', cfg.mission.policy)}, "
+              f"speed-up {args.speedup:g}x -> {out}/")
+    try:
+        url = await mock.start(args.link)
+        cfg = cfg.with_(link={"url": url, "connect_timeout_s": 60.0})
+        comp = Companion(cfg, params, allocator=allocator, fallback=GreedyAllocator(params),
+                         planner=planner, users=users, leds=SimulationLedDriver(), out_dir=out,
+                         clock=Clock(args.speedup),
+                         on_slot=None if args.quiet else progress.slot,
+                         on_phase=None if args.quiet else progress.phase)
+        result = await comp.run()
+    finally:
+        rc = await mock.stop()
+    if progress.tty and not args.quiet:
+        print()
+    summary = result.summary
+    summary["mock_exit_status"] = rc
+    summary["flavor"] = args.flavor
+    summary["link"] = {**summary.get("link", {}), "transport": args.link}
+    summary["wall_time_s"] = round(time.monotonic() - t_start, 2)
+    write_summary(out, summary)
+    if not args.no_plots and cfg.log.plots:
+        plot_flight(out, comp.slot_records, tlog_track(out), params.comm.r_min_bit_s_hz)
+    code = 0 if result.ok else 1
+    return code, summary
+
+
+def run(args: argparse.Namespace) -> int:
+    from companion.errors import ConfigError
+
+    try:
+        code, s = asyncio.run(run_demo(args))
+    except ConfigError as exc:
+        print(f"uav-vlc demo: {exc}", file=sys.stderr)
+        return 2
+    except RuntimeError as exc:
+        print(f"uav-vlc demo: {exc}", file=sys.stderr)
+        return 1
+    if not args.quiet:
+        fs = s.get("failsafes") or {}
+        print(f"mission complete: {s.get('mission_complete')}  slots {s.get('slots')}  "
+              f"home error {s.get('home_error_m') if s.get('home_error_m') is None else round(s['home_error_m'], 2)} m  "
+              f"feasible {s.get('feasible_slot_fraction')}  mean sum rate {s.get('mean_sum_rate_bit_s_hz')}  "
+              f"mean power {s.get('mean_power_w')} W  failsafes {fs or 'none'}  wall {s.get('wall_time_s')} s")
+        if s.get("abort_reason"):
+            print(f"aborted: {s['abort_reason']}")
+    return code

@@ -1,0 +1,223 @@
+"""The MAVLink link: pymavlink's generated codec over an asyncio byte transport.
+
+``pymavlink.dialects.v20.ardupilotmega.MAVLink`` is used as an I/O-free codec:
+``parse_buffer`` on received bytes, ``*_encode`` + ``pack`` to send. Nothing polls.
+
+    async with MavlinkLink("udpin://0.0.0.0:14540") as link:
+        link.send(link.mav.heartbeat_encode(...))
+        async for msg in link.messages():
+            ...
+
+Every packet in both directions goes to the optional .tlog. Received packets can be
+forwarded raw to a ground station (``forward_url``) and the ground station's packets
+back to the autopilot. MAVLink 2 signing: :func:`load_signing_key` and ``signing_key=``.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import hashlib
+import logging
+import re
+import time
+from collections.abc import AsyncIterator, Callable
+from pathlib import Path
+from typing import Any
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+from companion.errors import ConfigError, LinkError
+from companion.tlog import TlogWriter
+from companion.transport import Endpoint, Transport, make_transport, parse_url
+
+log = logging.getLogger(__name__)
+
+# MAVLink 2 signing timestamps count 10 us units since 2015-01-01 00:00:00 UTC.
+_SIGNING_EPOCH_S = 1420070400
+
+
+def load_signing_key(path: str | Path) -> bytes:
+    """Read a 32-byte MAVLink 2 signing key from a file.
+
+    Accepted contents: 64 hex digits, exactly 32 raw bytes, or a passphrase (the key is
+    then SHA-256 of the passphrase, as MAVProxy's ``signing setup`` does).
+    """
+    p = Path(path)
+    try:
+        raw = p.read_bytes()
+    except OSError as exc:
+        raise ConfigError(f"link.signing_key_file {str(p)!r} cannot be read: {exc.strerror}") from exc
+    text = raw.strip()
+    if re.fullmatch(rb"[0-9a-fA-F]{64}", text):
+        return bytes.fromhex(text.decode())
+    if len(raw) == 32:
+        return raw
+    if not text:
+        raise ConfigError(f"link.signing_key_file {str(p)!r} is empty")
+    return hashlib.sha256(text).digest()
+
+
+class _Sink:
+    """File-like object for ``MAVLink.send``: bytes go to the link."""
+
+    def __init__(self, link: MavlinkLink) -> None:
+        self.link = link
+
+    def write(self, buf: bytes) -> None:
+        self.link._write(buf)
+
+
+class MavlinkLink:
+    """One MAVLink connection (async context manager).
+
+    url: link URL (see :mod:`companion.transport`); system_id/component_id: our identity;
+    tlog: optional :class:`TlogWriter`; signing_key: 32 bytes to sign outgoing packets
+    and reject unsigned incoming ones (except RADIO_STATUS); forward_url: raw forward.
+    """
+
+    def __init__(self, url: str | Endpoint, *, system_id: int = 1, component_id: int = 191,
+                 tlog: TlogWriter | None = None, signing_key: bytes | None = None,
+                 signing_link_id: int = 0, forward_url: str = "",
+                 backoff_s: tuple[float, float] = (0.5, 8.0), queue_size: int = 4096) -> None:
+        self.endpoint = url if isinstance(url, Endpoint) else parse_url(url)
+        self.mav = mavlink2.MAVLink(_Sink(self), srcSystem=system_id, srcComponent=component_id)
+        self.mav.robust_parsing = True
+        self.tlog = tlog
+        self._backoff = backoff_s
+        self._transport: Transport | None = None
+        self._forward_ep = parse_url(forward_url) if forward_url else None
+        self._forward: Transport | None = None
+        self._gcs_mav = mavlink2.MAVLink(None)
+        self._gcs_mav.robust_parsing = True
+        self._listeners: list[Callable[[Any], None]] = []
+        self._queues: list[asyncio.Queue[Any]] = []
+        self._queue_size = queue_size
+        self.rx_packets = 0
+        self.tx_packets = 0
+        self.rx_errors = 0
+        self.rx_dropped = 0
+        self.last_rx_monotonic = 0.0
+        self._closed = False
+        if signing_key is not None:
+            if len(signing_key) != 32:
+                raise ConfigError(f"MAVLink signing key must be 32 bytes, got {len(signing_key)}")
+            s = self.mav.signing
+            s.secret_key = signing_key
+            s.link_id = signing_link_id
+            s.sign_outgoing = True
+            s.timestamp = int((time.time() - _SIGNING_EPOCH_S) * 100_000)
+            # Unsigned packets are rejected, except radio status from a local modem.
+            s.allow_unsigned_callback = lambda _mav, msg_id: msg_id == mavlink2.MAVLINK_MSG_ID_RADIO_STATUS
+
+    # --- lifecycle -------------------------------------------------------------------
+    async def open(self) -> None:
+        self._transport = make_transport(self.endpoint, self._on_bytes, self._backoff)
+        await self._transport.open()
+        if self._forward_ep is not None:
+            self._forward = make_transport(self._forward_ep, self._on_gcs_bytes, self._backoff)
+            await self._forward.open()
+        log.info("MAVLink link open on %s", self.endpoint)
+
+    async def reopen(self) -> None:
+        """Close and re-open the transport (after a link loss); raises LinkError on failure."""
+        if self._transport is not None:
+            self._transport.close()
+        self._transport = make_transport(self.endpoint, self._on_bytes, self._backoff)
+        await self._transport.open()
+
+    def close(self) -> None:
+        self._closed = True
+        for t in (self._transport, self._forward):
+            if t is not None:
+                t.close()
+        for q in self._queues:
+            with contextlib.suppress(asyncio.QueueFull):
+                q.put_nowait(None)
+
+    async def __aenter__(self) -> MavlinkLink:
+        await self.open()
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        self.close()
+
+    @property
+    def transport(self) -> Transport | None:
+        return self._transport
+
+    # --- receive ---------------------------------------------------------------------
+    def add_listener(self, fn: Callable[[Any], None]) -> None:
+        """Call ``fn(msg)`` synchronously for every decoded message (keep it cheap)."""
+        self._listeners.append(fn)
+
+    def remove_listener(self, fn: Callable[[Any], None]) -> None:
+        with contextlib.suppress(ValueError):
+            self._listeners.remove(fn)
+
+    async def messages(self) -> AsyncIterator[Any]:
+        """Iterate over received messages (each call gets its own bounded queue)."""
+        q: asyncio.Queue[Any] = asyncio.Queue(self._queue_size)
+        self._queues.append(q)
+        try:
+            while True:
+                m = await q.get()
+                if m is None:
+                    return
+                yield m
+        finally:
+            self._queues.remove(q)
+
+    def _on_bytes(self, data: bytes) -> None:
+        try:
+            msgs = self.mav.parse_buffer(data) or []
+        except mavlink2.MAVError as exc:  # robust_parsing makes this rare
+            self.rx_errors += 1
+            log.debug("MAVLink parse error: %s", exc)
+            return
+        if self._forward is not None:
+            self._forward.write(data)
+        for m in msgs:
+            if m.get_type() == "BAD_DATA":
+                self.rx_errors += 1
+                continue
+            self.rx_packets += 1
+            self.last_rx_monotonic = time.monotonic()
+            if self.tlog is not None:
+                self.tlog.write(m.get_msgbuf())
+            for fn in self._listeners:
+                try:
+                    fn(m)
+                except Exception:  # a listener bug must not kill the link
+                    log.exception("MAVLink listener failed on %s", m.get_type())
+            for q in self._queues:
+                try:
+                    q.put_nowait(m)
+                except asyncio.QueueFull:
+                    self.rx_dropped += 1
+
+    def _on_gcs_bytes(self, data: bytes) -> None:
+        """Ground-station bytes: log them and pass them on to the autopilot."""
+        if self._transport is not None:
+            self._transport.write(data)
+        if self.tlog is not None:
+            try:
+                for m in self._gcs_mav.parse_buffer(data) or []:
+                    if m.get_type() != "BAD_DATA":
+                        self.tlog.write(m.get_msgbuf())
+            except mavlink2.MAVError:
+                pass
+
+    # --- send ------------------------------------------------------------------------
+    def send(self, msg: Any) -> None:
+        """Pack (and sign) one message and write it; never blocks."""
+        self.mav.send(msg)
+
+    def _write(self, buf: bytes) -> None:
+        self.tx_packets += 1
+        if self.tlog is not None:
+            self.tlog.write(buf)
+        if self._transport is not None:
+            self._transport.write(buf)
+        elif not self._closed:
+            raise LinkError("MAVLink link is not open")

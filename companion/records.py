@@ -1,0 +1,108 @@
+"""Per-slot records and failsafe events: crash-safe journals, Parquet at the end.
+
+Choice (and why): a Parquet file only becomes readable when its footer is written, so a
+flight killed with ``kill -9`` would leave nothing readable. The companion therefore
+appends one JSON line per slot to ``slots.jsonl`` and flushes it to the OS after every
+slot (the page cache survives the death of the process, so the file is complete up to
+the last finished slot); ``events.jsonl`` gets one line per failsafe/state event the
+moment it happens. At the end of a flight (and in ``uav-vlc analyze``) the journal is
+converted to ``slots.parquet``. Both formats are read directly by pandas
+(``read_json(lines=True)``, ``read_parquet``) and polars (``read_ndjson``,
+``read_parquet``). A torn last line (crash in the middle of a write) is skipped.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import os
+from collections.abc import Iterable
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+
+def _jsonable(v: Any) -> Any:
+    if isinstance(v, np.ndarray):
+        return _jsonable(v.tolist())
+    if isinstance(v, np.generic):
+        return _jsonable(v.item())
+    if isinstance(v, float):
+        return v if math.isfinite(v) else None
+    if isinstance(v, dict):
+        return {k: _jsonable(x) for k, x in v.items()}
+    if isinstance(v, list | tuple):
+        return [_jsonable(x) for x in v]
+    return v
+
+
+class Journal:
+    """Append-only JSON-lines file, flushed after every record (``fsync=True``: to disk)."""
+
+    def __init__(self, path: str | Path, fsync: bool = False) -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._f: IO[str] | None = open(self.path, "a", encoding="utf-8")  # noqa: SIM115
+        self._fsync = fsync
+        self.count = 0
+
+    def write(self, record: dict[str, Any]) -> None:
+        if self._f is None:
+            return
+        self._f.write(json.dumps(_jsonable(record), separators=(",", ":")) + "\n")
+        self._f.flush()
+        if self._fsync:
+            os.fsync(self._f.fileno())
+        self.count += 1
+
+    def close(self) -> None:
+        if self._f is not None:
+            self._f.close()
+            self._f = None
+
+
+def read_journal(path: str | Path) -> list[dict[str, Any]]:
+    """All complete records of a journal; a torn or corrupt line is skipped (logged)."""
+    out: list[dict[str, Any]] = []
+    p = Path(path)
+    if not p.exists():
+        return out
+    with open(p, encoding="utf-8", errors="replace") as f:
+        for i, line in enumerate(f, 1):
+            line = line.strip()
+            if not line:
+                continue
+            try:
+                rec = json.loads(line)
+            except json.JSONDecodeError:
+                log.warning("%s:%d: torn or corrupt record skipped", p, i)
+                continue
+            if isinstance(rec, dict):
+                out.append(rec)
+    return out
+
+
+def write_parquet(records: Iterable[dict[str, Any]], path: str | Path) -> Path | None:
+    """Convert journal records to one Parquet file (None when there are no records)."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    rows = list(records)
+    if not rows:
+        return None
+    keys: list[str] = []
+    for r in rows:
+        for k in r:
+            if k not in keys:
+                keys.append(k)
+    cols = {k: [r.get(k) for r in rows] for k in keys}
+    table = pa.table(cols)
+    p = Path(path)
+    tmp = p.with_suffix(".parquet.tmp")
+    pq.write_table(table, tmp)
+    os.replace(tmp, p)
+    return p

@@ -1,0 +1,185 @@
+"""Users: where they are and what the channel to them looks like, each slot.
+
+- :class:`SimulatedUsers` (demo): a task from ``vlc.env.sample_task`` (seeded) gives the
+  users' walk; the true LoS gains come from ``vlc.channel.los_gain`` at the UAV's
+  measured position, the allocator sees ``vlc.channel.estimate`` of them (imperfect
+  CSI), and the slot is scored on the truth with the LED command the simulation driver
+  actually applied.
+- :class:`ReportStore` (real flight): user reports from MQTT, validated. A report is a
+  JSON object ``{"user": k, "t": unix_s, "pos_m": [x, y, z]}`` (ENU, home origin) and/or
+  ``"csi": [h_k1 .. h_kN]`` (measured gains). A malformed, stale or out-of-range report
+  is dropped, counted by reason and logged; it never raises into the flight loop.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import time
+from collections import Counter
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from companion.errors import ReportError
+from vlc.alloc.types import Observation
+from vlc.params import SystemParams
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class SlotChannel:
+    """One slot's channel: true gains (None when unknown) and the estimate, both [K, N]."""
+
+    h_true: np.ndarray | None
+    h_hat: np.ndarray
+    user_pos_m: np.ndarray | None
+
+
+class SimulatedUsers:
+    """Seeded simulated users walking in a hotspot (the demo's user source)."""
+
+    name = "simulated"
+
+    def __init__(self, params: SystemParams, seed: int = 0) -> None:
+        from vlc.channel import led_directions
+        from vlc.env import sample_task
+
+        self.params = params
+        self.task = sample_task(np.random.default_rng(seed), params)
+        self.rng = np.random.default_rng(seed + 1_000_003)
+        self.led_dirs = led_directions(params.led.n_leds, params.optics.led_tilt_deg)
+
+    def channel(self, slot: int, uav_pos_m: np.ndarray) -> SlotChannel:
+        from vlc.channel import estimate, los_gain
+
+        users = self.task.user_positions_at(slot)
+        h = los_gain(np.asarray(uav_pos_m, float), users, self.led_dirs, self.params.optics)
+        h_hat = estimate(h, self.rng, self.params.optics)
+        return SlotChannel(np.asarray(h), np.asarray(h_hat), users)
+
+
+_MAX_PAYLOAD = 4096
+
+
+@dataclass
+class UserReport:
+    user: int
+    t_unix_s: float
+    pos_m: np.ndarray | None
+    csi: np.ndarray | None
+
+
+def parse_report(payload: bytes, *, n_users: int, n_leds: int, now_unix_s: float,
+                 max_age_s: float, max_range_m: float, max_csi: float) -> UserReport:
+    """Validate one report; raises :class:`ReportError` (reason + detail) when it is bad."""
+    if len(payload) > _MAX_PAYLOAD:
+        raise ReportError("too_large", f"{len(payload)} bytes")
+    try:
+        d = json.loads(payload)
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise ReportError("malformed", str(exc)[:80]) from None
+    if not isinstance(d, dict):
+        raise ReportError("malformed", "not a JSON object")
+    u = d.get("user")
+    if isinstance(u, bool) or not isinstance(u, int) or not 0 <= u < n_users:
+        raise ReportError("bad_user", repr(u)[:40])
+    t = d.get("t")
+    if isinstance(t, bool) or not isinstance(t, int | float) or not math.isfinite(t):
+        raise ReportError("malformed", f"t={t!r}"[:60])
+    if now_unix_s - t > max_age_s:
+        raise ReportError("stale", f"{now_unix_s - t:.1f} s old")
+    if t - now_unix_s > 1.0:
+        raise ReportError("from_future", f"{t - now_unix_s:.1f} s ahead")
+    pos = _vector(d.get("pos_m"), 3, "pos_m")
+    csi = _vector(d.get("csi"), n_leds, "csi")
+    if pos is None and csi is None:
+        raise ReportError("malformed", "neither pos_m nor csi")
+    if pos is not None and (np.linalg.norm(pos[:2]) > max_range_m or not -50.0 <= pos[2] <= 500.0):
+        raise ReportError("out_of_range", f"pos_m={pos.tolist()}")
+    if csi is not None and (np.any(csi < 0) or np.any(csi > max_csi)):
+        raise ReportError("out_of_range", "csi outside [0, max_csi]")
+    return UserReport(u, float(t), pos, csi)
+
+
+def _vector(v: Any, n: int, name: str) -> np.ndarray | None:
+    if v is None:
+        return None
+    if not isinstance(v, list) or len(v) != n:
+        raise ReportError("malformed", f"{name} must be a list of {n} numbers")
+    if any(isinstance(x, bool) or not isinstance(x, int | float) for x in v):
+        raise ReportError("malformed", f"{name} has non-numbers")
+    a = np.asarray(v, dtype=float)
+    if not np.all(np.isfinite(a)):
+        raise ReportError("non_finite", f"{name} has NaN/inf")
+    return a
+
+
+class ReportStore:
+    """Latest valid report per user (fed by MQTT); counts what it drops and why."""
+
+    name = "mqtt"
+
+    def __init__(self, params: SystemParams, *, max_age_s: float = 3.0, max_range_m: float = 1000.0,
+                 max_csi: float = 1e-2, clock: Any = time.time) -> None:
+        from vlc.channel import led_directions
+
+        self.params = params
+        self.k = params.comm.n_users
+        self.n = params.led.n_leds
+        self.max_age_s = max_age_s
+        self.max_range_m = max_range_m
+        self.max_csi = max_csi
+        self._time = clock
+        self.latest: dict[int, UserReport] = {}
+        self.accepted = 0
+        self.dropped: Counter[str] = Counter()
+        self.led_dirs = led_directions(self.n, params.optics.led_tilt_deg)
+
+    def ingest(self, payload: bytes) -> bool:
+        """Validate and keep one report; False (counted, logged) when dropped."""
+        try:
+            r = parse_report(payload, n_users=self.k, n_leds=self.n, now_unix_s=self._time(),
+                             max_age_s=self.max_age_s, max_range_m=self.max_range_m,
+                             max_csi=self.max_csi)
+        except ReportError as exc:
+            self.dropped[exc.reason] += 1
+            log.info("user report dropped: %s", exc)
+            return False
+        self.latest[r.user] = r
+        self.accepted += 1
+        return True
+
+    def channel(self, slot: int, uav_pos_m: np.ndarray) -> SlotChannel:
+        """CSI for the allocator from fresh reports: measured CSI, or LoS gains from the
+        reported position; users without a fresh report get a zero row (not served)."""
+        from vlc.channel import los_gain
+
+        now = self._time()
+        h_hat = np.zeros((self.k, self.n))
+        pos = np.full((self.k, 3), np.nan)
+        for k, r in self.latest.items():
+            if now - r.t_unix_s > self.max_age_s:
+                continue
+            if r.pos_m is not None:
+                pos[k] = r.pos_m
+            if r.csi is not None:
+                h_hat[k] = r.csi
+            elif r.pos_m is not None and np.linalg.norm(r.pos_m - uav_pos_m) > 1e-6:
+                h_hat[k] = los_gain(np.asarray(uav_pos_m, float), r.pos_m[None, :], self.led_dirs,
+                                    self.params.optics)[0]
+        user_pos = pos if np.all(np.isfinite(pos)) else None
+        return SlotChannel(None, h_hat, user_pos)
+
+    def stats(self) -> dict[str, Any]:
+        return {"accepted": self.accepted, "dropped": dict(self.dropped),
+                "dropped_total": int(sum(self.dropped.values()))}
+
+
+def observation(ch: SlotChannel, pos_m: np.ndarray, vel_m_s: np.ndarray, slots_left: int) -> Observation:
+    return Observation(csi_hat=ch.h_hat, uav_pos_m=np.asarray(pos_m, float),
+                       uav_vel_m_s=np.asarray(vel_m_s, float), slots_left=int(slots_left),
+                       user_pos_m=ch.user_pos_m)

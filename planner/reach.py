@@ -1,0 +1,127 @@
+"""Reachability of home under C4-C7 and the box (docs/planner.md, "Constraint set").
+
+All functions are pure numpy on one state. Conventions: node velocities, constant
+acceleration per slot, so a slot's displacement is tau (v(l) + v(l+1)) / 2.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from planner.config import PlannerConfig
+
+
+def max_speeds(n: int, cfg: PlannerConfig, stop: bool) -> np.ndarray:
+    """Node speeds s_0..s_n [n+1] of the fastest straight flight from rest, m/s.
+
+    s_j = min(j a tau, V), and also <= (n - j) a tau when the flight ends at rest.
+    """
+    j = np.arange(n + 1, dtype=float)
+    s = np.minimum(j * cfg.a_max_m_s2 * cfg.slot_s, cfg.v_max_m_s)
+    if stop:
+        s = np.minimum(s, (n - j) * cfg.a_max_m_s2 * cfg.slot_s)
+    return s
+
+
+def max_distance_m(n: int, cfg: PlannerConfig, stop: bool) -> float:
+    """D(n) [m]: the longest straight flight from rest in n slots (ending at rest if ``stop``).
+
+    D(n) = tau (sum_{j=1}^{n-1} s_j + s_n / 2) with s from :func:`max_speeds`; exact (no
+    flight under C6/C7 covers more, this one attains it). tau=1, V=10, a=6, stop:
+    D(0)=D(1)=0, D(2)=6, D(n)=10 n - 18 for n >= 3.
+    """
+    if n <= 0:
+        return 0.0
+    s = max_speeds(n, cfg, stop)
+    return float(cfg.slot_s * (s[1:n].sum() + 0.5 * s[n]))
+
+
+def rule_terms(r: int, cfg: PlannerConfig) -> tuple[int, float, float, float]:
+    """Terminal rule for r >= 1 slots after the horizon: (m, speed cap, c_p, D).
+
+    m = min(ceil(V / (a tau)), r); |v(H)| <= min(V, m a tau); p = q(H) + c_p v(H) with
+    c_p = m tau / 2 must lie in the box with margin; |p - home| <= D = D(r - m).
+    """
+    m = min(cfg.brake_slots, r)
+    cap = min(cfg.v_max_m_s, m * cfg.a_max_m_s2 * cfg.slot_s)
+    return m, cap, 0.5 * m * cfg.slot_s, max_distance_m(r - m, cfg, cfg.stop_at_home)
+
+
+def _in_box(p: np.ndarray, cfg: PlannerConfig, tol: float) -> bool:
+    return bool(np.all(p >= np.asarray(cfg.lo_m) - tol) and np.all(p <= np.asarray(cfg.hi_m) + tol))
+
+
+def rule_holds(q: np.ndarray, v: np.ndarray, home: np.ndarray, r: int, cfg: PlannerConfig,
+               tol: float = 1e-9) -> bool:
+    """True if the terminal rule holds at (q, v) [3], [3] with r slots to go (r >= 1)."""
+    m, cap, c_p, dist = rule_terms(r, cfg)
+    if np.linalg.norm(v) > cap + tol:
+        return False
+    p = q + c_p * v
+    return _in_box(p, cfg, tol) and float(np.linalg.norm(p - home)) <= dist + tol
+
+
+def surely_reachable(q0: np.ndarray, v0: np.ndarray, home: np.ndarray, slots: int,
+                     cfg: PlannerConfig, tol: float = 1e-9) -> bool:
+    """Sufficient test: home is reachable from (q0, v0) in ``slots`` slots.
+
+    Brake along v0 to rest in m0 = ceil(|v0| / (a tau)) slots (stop point q0 + m0 tau v0 / 2,
+    must be in the box), then fly straight home in the remaining slots.
+    """
+    speed = float(np.linalg.norm(v0))
+    m0 = math.ceil(speed / (cfg.a_max_m_s2 * cfg.slot_s) - 1e-12) if speed > 0 else 0
+    if m0 > slots or speed > cfg.v_max_m_s + tol:
+        return False
+    p = q0 + 0.5 * m0 * cfg.slot_s * v0
+    return _in_box(p, cfg, tol) and float(np.linalg.norm(p - home)) <= \
+        max_distance_m(slots - m0, cfg, cfg.stop_at_home) + tol
+
+
+def surely_unreachable(q0: np.ndarray, v0: np.ndarray, home: np.ndarray, slots: int,
+                       cfg: PlannerConfig, tol: float = 1e-9) -> bool:
+    """Necessary test failed: home cannot be reached in ``slots`` slots whatever is flown.
+
+    Node speeds obey s_0 = |v0|, s_j <= min(|v0| + j a tau, V) (and <= (slots - j) a tau,
+    s_slots = 0 when stopping), so no flight covers more than tau (s_0/2 + sum s_j + s_n/2).
+    """
+    s0 = float(np.linalg.norm(v0))
+    at = cfg.a_max_m_s2 * cfg.slot_s
+    if cfg.stop_at_home and s0 > slots * at + tol:
+        return True
+    j = np.arange(slots + 1, dtype=float)
+    s = np.minimum(s0 + j * at, cfg.v_max_m_s)
+    s[0] = s0
+    if cfg.stop_at_home:
+        s = np.minimum(s, (slots - j) * at)
+        s[0] = s0
+    reach = cfg.slot_s * (0.5 * s[0] + s[1:slots].sum() + 0.5 * s[slots])
+    return float(np.linalg.norm(home - q0)) > reach + tol
+
+
+def continuation(q: np.ndarray, v: np.ndarray, home: np.ndarray, r: int,
+                 cfg: PlannerConfig) -> tuple[np.ndarray, np.ndarray]:
+    """The flight the terminal rule promises: positions [r+1, 3], node velocities [r+1, 3].
+
+    Brake linearly along v in m slots to rest at p = q + (m tau / 2) v, then fly the
+    straight rest-to-rest (or rest-to-home) profile of :func:`max_speeds` scaled to the
+    distance |home - p|. Used by the tests to check the rule constructively.
+    """
+    m, _cap, c_p, dist = rule_terms(r, cfg)
+    vel = np.zeros((r + 1, 3))
+    for j in range(m + 1):
+        vel[j] = (1.0 - j / m) * v
+    p = q + c_p * v
+    n = r - m
+    d = home - p
+    dn = float(np.linalg.norm(d))
+    if n > 0 and dn > 0:
+        lam = dn / dist if dist > 0 else 0.0
+        s = lam * max_speeds(n, cfg, cfg.stop_at_home)
+        vel[m:] = s[:, None] * (d / dn)[None, :]
+    pos = np.zeros((r + 1, 3))
+    pos[0] = q
+    for j in range(r):
+        pos[j + 1] = pos[j] + 0.5 * cfg.slot_s * (vel[j] + vel[j + 1])
+    return pos, vel

@@ -1,0 +1,168 @@
+"""Greedy and random baselines: constraints, the closed-form power split, robustness."""
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from vlc.alloc.baselines import GreedyAllocator, RandomAllocator, hover_point, sinr_target
+from vlc.alloc.types import Allocator, Observation
+from vlc.channel import estimate, led_directions, los_gain
+from vlc.dimming import hybrid_dimming, peak_swing_a
+from vlc.noma import rates
+from vlc.params import profile
+from vlc.system import evaluate_slot
+
+
+def _scene(p, rng, k=None, offset_m=0.0):
+    """Users in the hotspot disc around a random centre; UAV at the greedy hover point."""
+    k = k or p.comm.n_users
+    c = rng.uniform(-20.0, 20.0, 2)
+    rad = p.task.hotspot_radius_m * np.sqrt(rng.uniform(size=k))
+    ang = rng.uniform(0.0, 2.0 * np.pi, k)
+    users = np.zeros((k, 3))
+    users[:, 0] = c[0] + rad * np.cos(ang)
+    users[:, 1] = c[1] + rad * np.sin(ang)
+    uav = hover_point(users, p) + rng.normal(0.0, offset_m, 3)
+    h = los_gain(uav, users, led_directions(p.led.n_leds, p.optics.led_tilt_deg), p.optics)
+    return users, uav, h
+
+
+@pytest.mark.parametrize("model", ["shannon", "imdd"])
+def test_sinr_target_inverts_the_rate_model(model):
+    # One user, one LED: SINR = (R_pd eta_eo h w)^2 / sigma^2. Choosing w so that
+    # SINR = sinr_target(R) must give rate R through vlc.noma.rates (an independent code path).
+    p = profile("physical").with_(comm={"rate_model": model, "n_users": 1})
+    r_min = 1.7
+    gamma = sinr_target(r_min, model)
+    h = np.array([[2e-6]])
+    c = p.optics.responsivity_a_per_w * p.optics.eo_efficiency_w_per_a
+    w = np.array([[math.sqrt(gamma * p.comm.noise_var_a2) / (c * h[0, 0])]])
+    r = rates(h, w, np.array([True]), p.comm, p.optics)
+    assert r[0] == pytest.approx(r_min, rel=1e-12)
+
+
+def test_greedy_meets_r_min_exactly_with_perfect_csi():
+    # With delta_csi = 0 the closed-form split gives every served user exactly R_min
+    # (the recursion p_k^2 = gamma (sum_after p_i^2 + sigma^2 / (c g_k)^2) is tight).
+    # A compact hotspot (3 m) keeps every user strong enough to be served at N = 10.
+    p = profile("physical").with_(optics={"csi_error_rel": 0.0}, task={"hotspot_radius_m": 3.0})
+    rng = np.random.default_rng(3)
+    users, uav, h = _scene(p, rng)
+    alloc = GreedyAllocator(p).decide(Observation(h, uav, np.zeros(3), 30, users))
+    r = rates(h, alloc.precoder_a, alloc.led_mask, p.comm, p.optics, order=alloc.sic_order)
+    served = np.abs(alloc.precoder_a).sum(axis=0) > 0
+    assert served.all()
+    np.testing.assert_allclose(r[served], p.comm.r_min_bit_s_hz, rtol=1e-9)
+
+
+@pytest.mark.parametrize("n_leds", [1, 10, 20])
+@pytest.mark.parametrize("prof", ["physical", "paper"])
+def test_greedy_respects_hard_limits(prof, n_leds):
+    p = profile(prof).with_(led={"n_leds": n_leds})
+    n_active, i_dc = hybrid_dimming(p.led.dimming_eta, n_leds, p.led)
+    swing = peak_swing_a(i_dc, p.led)
+    greedy = GreedyAllocator(p)
+    rng = np.random.default_rng(n_leds)
+    for _ in range(20):
+        users, uav, h = _scene(p, rng, offset_m=3.0)
+        h_hat = estimate(h, rng, p.optics)
+        v0 = rng.uniform(-5, 5, 3)
+        a = greedy.decide(Observation(h_hat, uav, v0, 40, users))
+        assert a.precoder_a.shape == (n_leds, p.comm.n_users) and a.led_mask.shape == (n_leds,)
+        assert a.n_active == n_active and a.i_dc_a == i_dc  # C8 via vlc.dimming
+        assert np.all(np.abs(a.precoder_a).sum(axis=1) <= swing * (1 + 1e-12))  # C3
+        assert np.all(a.precoder_a[~a.led_mask] == 0)
+        m = evaluate_slot(h, h_hat, a.precoder_a, a.led_mask, a.i_dc_a, p, order=a.sic_order)
+        assert float(m.p_tx_w) <= p.comm.p_max_w * (1 + 1e-12) or np.all(a.precoder_a == 0)  # C2
+        assert np.linalg.norm(a.velocity_wish_m_s) <= p.flight.v_max_m_s + 1e-9  # C7
+        assert np.linalg.norm(a.velocity_wish_m_s - v0) <= p.flight.a_max_m_s2 * p.flight.slot_s + 1e-9  # C6
+        assert sorted(a.sic_order.tolist()) == list(range(p.comm.n_users))
+
+
+def test_greedy_served_users_meet_r_min_on_the_true_channel():
+    # Decisions are made on h_hat = h (1 + delta u), |u| <= 1; the (1 + delta)^2 noise margin
+    # makes every served user's true rate >= R_min whatever the error draw.
+    p = profile("physical")
+    greedy = GreedyAllocator(p)
+    rng = np.random.default_rng(11)
+    n_feasible = 0
+    for _ in range(100):
+        users, uav, h = _scene(p, rng)
+        h_hat = estimate(h, rng, p.optics)
+        a = greedy.decide(Observation(h_hat, uav, np.zeros(3), 30, users))
+        r = rates(h, a.precoder_a, a.led_mask, p.comm, p.optics, order=a.sic_order)
+        served = np.abs(a.precoder_a).sum(axis=0) > 0
+        assert np.all(r[served] >= p.comm.r_min_bit_s_hz - 1e-9)
+        m = evaluate_slot(h, h_hat, a.precoder_a, a.led_mask, a.i_dc_a, p, order=a.sic_order)
+        n_feasible += bool(m.feasible)
+    assert n_feasible > 0  # the default physical profile is feasible for some layouts at N = 10
+
+
+def test_greedy_flies_to_the_hover_point_and_home():
+    p = profile("physical")
+    greedy = GreedyAllocator(p)
+    rng = np.random.default_rng(5)
+    users, _, _ = _scene(p, rng)
+    target = hover_point(users, p)
+    pos, vel = np.asarray(p.flight.home_m, float), np.zeros(3)
+    dirs = led_directions(p.led.n_leds, p.optics.led_tilt_deg)
+    n = p.flight.n_slots
+    for slot in range(n):
+        h = los_gain(pos, users, dirs, p.optics)
+        a = greedy.decide(Observation(h, pos, vel, n - slot, users))
+        vel = a.velocity_wish_m_s
+        pos = pos + vel * p.flight.slot_s
+        if slot == n // 2:
+            assert np.linalg.norm(pos - target) < 0.5  # hovering over the users mid-mission
+    assert np.linalg.norm(pos - np.asarray(p.flight.home_m)) < 0.5  # and back home at the end
+
+
+@settings(max_examples=60, deadline=None)
+@given(n_leds=st.integers(1, 20), n_users=st.integers(1, 30), seed=st.integers(0, 2**16),
+       slots_left=st.integers(0, 100), scale=st.sampled_from([0.0, 1e-12, 1e-6, 1.0]),
+       with_users=st.booleans())
+def test_greedy_never_raises_on_a_valid_observation(n_leds, n_users, seed, slots_left, scale, with_users):
+    p = profile("paper")
+    rng = np.random.default_rng(seed)
+    obs = Observation(
+        csi_hat=rng.uniform(-0.1, 1.0, (n_users, n_leds)) * scale,
+        uav_pos_m=rng.uniform(-200, 200, 3), uav_vel_m_s=rng.uniform(-30, 30, 3),
+        slots_left=slots_left, user_pos_m=rng.uniform(-100, 100, (n_users, 3)) if with_users else None,
+    )
+    a = GreedyAllocator(p).decide(obs)
+    assert a.precoder_a.shape == (n_leds, n_users)
+    assert np.all(np.isfinite(a.precoder_a)) and np.all(np.isfinite(a.velocity_wish_m_s))
+    assert a.source == "greedy"
+
+
+def test_random_allocator_is_within_c3_and_v_max_and_seeded():
+    p = profile("physical").with_(led={"n_leds": 20})
+    n_active, i_dc = hybrid_dimming(p.led.dimming_eta, 20, p.led)
+    swing = peak_swing_a(i_dc, p.led)
+    rng = np.random.default_rng(0)
+    users, uav, h = _scene(p, rng)
+    obs = Observation(h, uav, np.zeros(3), 10, users)
+    ra, rb = RandomAllocator(p, seed=4), RandomAllocator(p, seed=4)
+    sets = set()
+    for _ in range(50):
+        a, b = ra.decide(obs), rb.decide(obs)
+        np.testing.assert_array_equal(a.precoder_a, b.precoder_a)  # same seed, same draws
+        assert a.n_active == n_active and a.i_dc_a == i_dc
+        assert np.all(np.abs(a.precoder_a).sum(axis=1) <= swing + 1e-15)
+        assert np.all(a.precoder_a[~a.led_mask] == 0)
+        assert np.linalg.norm(a.velocity_wish_m_s) <= p.flight.v_max_m_s
+        sets.add(tuple(np.flatnonzero(a.led_mask)))
+    assert len(sets) > 40  # C(20, 10) = 184756 sets: 50 draws almost surely all differ
+    c = RandomAllocator(p, seed=5).decide(obs)
+    assert not np.array_equal(c.precoder_a, RandomAllocator(p, seed=4).decide(obs).precoder_a)
+
+
+def test_allocators_satisfy_the_protocol_and_reject_bad_params():
+    p = profile("physical")
+    assert isinstance(GreedyAllocator(p), Allocator)
+    assert isinstance(RandomAllocator(p, 0), Allocator)
+    with pytest.raises(ValueError, match="SystemParams"):
+        GreedyAllocator({"n_leds": 10})  # type: ignore[arg-type]

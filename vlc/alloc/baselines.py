@@ -1,0 +1,269 @@
+"""Baseline allocators: greedy (the paper's greedy comparison, and the companion's fallback)
+and random. Both implement ``decide(Observation) -> Allocation`` (vlc/alloc/types.py).
+
+The single-LED UAV of the paper is the same allocators at N = 1.
+
+Greedy rule (one pass, closed form, no optimisation; < 1 ms for N <= 20, K <= 30):
+
+1. Dimming. N_a and I_DC come from hybrid dimming (``vlc.dimming.hybrid_dimming``), the
+   per-LED swing bound S = min(I_DC - I_l, I_h - I_DC) from ``vlc.dimming.peak_swing_a`` (C3, C8).
+2. LED selection. Every user splits one vote over the LEDs in proportion to its estimated
+   gains, v_n = sum_k h_hat_kn / sum_n' h_hat_kn'; the N_a LEDs with the largest votes glow
+   (ties by index). Normalising per user keeps the nearest user from choosing alone.
+3. Beam. One common beam for all users over the active LEDs, b_n proportional to v_n, scaled
+   so max_n b_n = 1; W = b p^T with per-user amplitudes p_k >= 0 [A]. With a common beam the
+   interference user k sees from user i is c^2 g_k^2 p_i^2 with g_k = h_k^T A b and
+   c = R_pd eta_eo, so SINR_k = p_k^2 / (sum_{i after k} p_i^2 + sigma^2 / (c g_k)^2).
+4. SIC order and power split. Users are decoded in ascending order of g_k (weak user first;
+   the usual power-domain NOMA order, passed explicitly as ``Allocation.sic_order``). The
+   smallest amplitudes meeting R_min follow backwards from the strongest user:
+   p_k^2 = gamma (sum_{i after k} p_i^2 + sigma^2 (1 + delta_csi)^2 / (c g_hat_k)^2), with
+   gamma the SINR that gives R_min under the profile's rate model. The factor
+   (1 + delta_csi)^2 makes the split robust to the CSI error bound: the true gain is at least
+   g_hat / (1 + delta_csi), and only the noise term depends on it.
+   If sum_k p_k exceeds S (C3) or the transmit power exceeds P_max (C2), all amplitudes are
+   scaled down to the binding limit (the slot then misses R_min: the best effort within
+   the hard limits). Users the array cannot see (g_k = 0) get no power.
+5. Velocity. Towards a hover point above the users' centroid, at the lowest altitude from
+   which every user lies inside 90 % of the receiver field of view (and inside the box);
+   without reported user positions the UAV brakes to a hover. When the slots left are
+   barely enough to get home (distance / V_max plus braking time plus two slots), the
+   target is home. Speed min(V_max, dist/tau, sqrt(2 a_max dist)); the change from the
+   current velocity is limited to a_max tau (C6), the speed to V_max (C7).
+
+Random: a uniformly random set of N_a LEDs, a random precoder within C3 (random signs,
+random weights, each active row's L1 norm uniform in [0, S]) and a velocity uniform in the
+ball |v| <= V_max. It owns its generator (seeded); it never touches the global RNG.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from vlc.alloc.types import Allocation, Observation
+from vlc.params import SystemParams
+
+_EPS = 1e-300
+
+
+def sinr_target(r_min_bit_s_hz: float, rate_model: str) -> float:
+    """SINR gamma at which one user's rate equals R_min [bit/s/Hz] (inverse of DESIGN 3.3).
+
+    shannon: R = log2(1 + SINR)               -> gamma = 2^R - 1
+    imdd:    R = 0.5 log2(1 + e SINR / (2 pi)) -> gamma = (2^(2R) - 1) 2 pi / e
+    """
+    if rate_model == "shannon":
+        return 2.0**r_min_bit_s_hz - 1.0
+    if rate_model == "imdd":
+        return (4.0**r_min_bit_s_hz - 1.0) * 2.0 * math.pi / math.e
+    raise ValueError(f"unknown rate model {rate_model!r}")
+
+
+@dataclass(frozen=True)
+class _Dimming:
+    n_active: int
+    i_dc_a: float
+    swing_a: float  # C3 bound on sum_k |w_nk| [A]
+
+
+class _DimmingCache:
+    """Hybrid dimming per array size, computed once (the physics lives in vlc.dimming)."""
+
+    def __init__(self, params: SystemParams) -> None:
+        self._params = params
+        self._cache: dict[int, _Dimming] = {}
+
+    def get(self, n_leds: int) -> _Dimming:
+        d = self._cache.get(n_leds)
+        if d is None:
+            from vlc.dimming import hybrid_dimming, peak_swing_a
+
+            led = self._params.led
+            n_active, i_dc = hybrid_dimming(led.dimming_eta, n_leds, led)
+            swing = float(peak_swing_a(i_dc, led))
+            d = _Dimming(int(min(max(n_active, 1), n_leds)), float(i_dc), max(swing, 0.0))
+            self._cache[n_leds] = d
+        return d
+
+
+def _limit_velocity(v_des: np.ndarray, v_now: np.ndarray, params: SystemParams) -> np.ndarray:
+    """Clip a wished velocity [3] m/s to |v - v_now| <= a_max tau (C6) and |v| <= V_max (C7)."""
+    fl = params.flight
+    dv = v_des - v_now
+    dv_max = fl.a_max_m_s2 * fl.slot_s
+    ndv = float(np.linalg.norm(dv))
+    v = v_now + dv * (dv_max / ndv) if ndv > dv_max else v_des.copy()
+    speed = float(np.linalg.norm(v))
+    if speed > fl.v_max_m_s:
+        v *= fl.v_max_m_s / speed
+    return v
+
+
+def _toward(target: np.ndarray, obs: Observation, params: SystemParams) -> np.ndarray:
+    """Velocity [3] m/s that flies to ``target`` and stops there, within C6/C7."""
+    fl = params.flight
+    pos = np.asarray(obs.uav_pos_m, dtype=float)
+    delta = target - pos
+    dist = float(np.linalg.norm(delta))
+    if dist < 1e-9:
+        v_des = np.zeros(3)
+    else:
+        speed = min(fl.v_max_m_s, dist / fl.slot_s, math.sqrt(2.0 * fl.a_max_m_s2 * dist))
+        v_des = delta * (speed / dist)
+    return _limit_velocity(v_des, np.asarray(obs.uav_vel_m_s, dtype=float), params)
+
+
+def _must_go_home(obs: Observation, params: SystemParams) -> bool:
+    fl = params.flight
+    home = np.asarray(fl.home_m, dtype=float)
+    dist = float(np.linalg.norm(home - np.asarray(obs.uav_pos_m, dtype=float)))
+    speed = float(np.linalg.norm(obs.uav_vel_m_s))
+    needed = dist / (fl.v_max_m_s * fl.slot_s) + (speed + fl.v_max_m_s) / (fl.a_max_m_s2 * fl.slot_s) + 2.0
+    return obs.slots_left <= needed
+
+
+def hover_point(user_pos_m: np.ndarray, params: SystemParams) -> np.ndarray:
+    """Greedy hover point [3] ENU m above the users' centroid (see module docstring, step 5).
+
+    user_pos_m: [K, 3]. The altitude is the lowest from which every user sees the UAV within
+    90 % of the receiver FOV, clipped into the box (with its margin).
+    """
+    fl = params.flight
+    users = np.asarray(user_pos_m, dtype=float)
+    centre = users[:, :2].mean(axis=0)
+    r_max = float(np.max(np.linalg.norm(users[:, :2] - centre, axis=1))) if len(users) else 0.0
+    tan_fov = math.tan(math.radians(0.9 * params.optics.fov_deg))
+    z = float(np.max(users[:, 2])) + r_max / tan_fov + 1.0 if len(users) else fl.home_m[2]
+    lo = np.asarray(fl.box_min_m, dtype=float) + fl.box_margin_m
+    hi = np.asarray(fl.box_max_m, dtype=float) - fl.box_margin_m
+    return np.clip(np.array([centre[0], centre[1], z]), lo, hi)
+
+
+class GreedyAllocator:
+    """The paper's greedy comparison and the companion's fallback (module docstring).
+
+    ``decide`` never raises on a valid :class:`Observation` (any K and N) and returns finite
+    arrays: precoder_a [N, K] A, led_mask [N] bool, velocity_wish_m_s [3] m/s, sic_order [K].
+    """
+
+    name = "greedy"
+
+    def __init__(self, params: SystemParams) -> None:
+        if not isinstance(params, SystemParams):
+            raise ValueError(f"GreedyAllocator needs SystemParams, got {type(params).__name__}")
+        self.params = params
+        self._dimming = _DimmingCache(params)
+        comm, optics = params.comm, params.optics
+        self._gamma = sinr_target(comm.r_min_bit_s_hz, comm.rate_model)
+        self._c = optics.responsivity_a_per_w * optics.eo_efficiency_w_per_a
+        self._robust = (1.0 + optics.csi_error_rel) ** 2
+
+    def reset(self, seed: int | None = None) -> None:
+        """Greedy keeps no state between slots; present for a uniform allocator API."""
+
+    def decide(self, observation: Observation) -> Allocation:
+        obs = observation
+        p = self.params
+        h = np.nan_to_num(np.asarray(obs.csi_hat, dtype=float), nan=0.0, posinf=0.0, neginf=0.0)
+        h = np.maximum(h, 0.0)  # [K, N]; a negative estimate carries no usable gain
+        n_users, n_leds = h.shape
+        dim = self._dimming.get(n_leds)
+
+        # 2. LED selection by per-user normalised votes.
+        row = h.sum(axis=1, keepdims=True)
+        votes = (h / np.maximum(row, _EPS)).sum(axis=0)  # [N]
+        active = np.argsort(-votes, kind="stable")[: dim.n_active]
+        mask = np.zeros(n_leds, dtype=bool)
+        mask[active] = True
+
+        # 3. Candidate common beams: the top-j active LEDs by vote, j = 1..N_a (max entry 1).
+        rank = active  # active LEDs, strongest vote first
+        n_cand = len(rank)
+        beams = np.zeros((n_cand, n_leds))
+        for j in range(n_cand):
+            beams[j, rank[: j + 1]] = np.maximum(votes[rank[: j + 1]], _EPS)
+        beams /= beams.max(axis=1, keepdims=True)
+        gains = h @ beams.T  # [K, J] beam gains g_k (dimensionless)
+
+        # 4. Per candidate: strongest-first closed-form split, admission within C2/C3.
+        order_desc = np.argsort(-gains, axis=0, kind="stable")  # [K, J]
+        g_sorted = np.take_along_axis(gains, order_desc, axis=0)
+        with np.errstate(divide="ignore"):
+            n_eff = np.where(g_sorted > 0.0,
+                             p.comm.noise_var_a2 * self._robust / (self._c * g_sorted) ** 2, np.inf)
+        amp_sorted = np.zeros_like(g_sorted)
+        acc = np.zeros(n_cand)  # sum of p_i^2 over users decoded after (stronger than) k
+        for i in range(n_users):
+            pk2 = self._gamma * (acc + n_eff[i])
+            amp_sorted[i] = np.sqrt(pk2)
+            acc = acc + pk2
+        l1 = np.cumsum(amp_sorted, axis=0)  # [K, J] sum of amplitudes of the i+1 strongest
+        led = p.led
+        p_fixed = (led.v_led_v * led.phi_conv * dim.n_active * dim.i_dc_a + p.comm.p_cir_fixed_w
+                   + p.comm.p_cir_per_led_w * dim.n_active)
+        per_amp = led.v_led_v * led.zeta_amp * beams.sum(axis=1)  # [J] W per A of sum_k p_k
+        limit = np.minimum(dim.swing_a, np.maximum(p.comm.p_max_w - p_fixed, 0.0)
+                           / np.maximum(per_amp, _EPS))  # [J] A
+        fits = np.isfinite(l1) & (l1 <= limit[None, :])
+        served = fits.sum(axis=0)  # nested: the i strongest fit iff every stronger set fits
+        cost = np.where(served > 0, per_amp * np.take_along_axis(
+            l1, np.maximum(served - 1, 0)[None, :], axis=0)[0], 0.0)
+        best = int(np.lexsort((cost, -served))[0])  # most users served, then least LED power
+        m = int(served[best])
+        amp = np.zeros(n_users)
+        amp[order_desc[:m, best]] = amp_sorted[:m, best]
+        b = beams[best]
+        order = order_desc[::-1, best].copy()  # ascending gain: weak user decoded first
+        precoder = np.outer(b, amp)  # [N, K], zero rows for LEDs without signal
+
+        # 5. Velocity.
+        if _must_go_home(obs, p):
+            target = np.asarray(p.flight.home_m, dtype=float)
+            vel = _toward(target, obs, p)
+        elif obs.user_pos_m is not None and n_users > 0:
+            vel = _toward(hover_point(obs.user_pos_m, p), obs, p)
+        else:
+            vel = _limit_velocity(np.zeros(3), np.asarray(obs.uav_vel_m_s, dtype=float), p)
+        return Allocation(precoder_a=precoder, led_mask=mask, i_dc_a=dim.i_dc_a,
+                          velocity_wish_m_s=vel, sic_order=order.astype(np.int64), source=self.name)
+
+
+class RandomAllocator:
+    """Random LED set, random precoder within C3, random velocity within V_max.
+
+    seed: seeds the allocator's own ``numpy.random.Generator``; ``reset(seed)`` re-seeds.
+    """
+
+    name = "random"
+
+    def __init__(self, params: SystemParams, seed: int | None = 0) -> None:
+        if not isinstance(params, SystemParams):
+            raise ValueError(f"RandomAllocator needs SystemParams, got {type(params).__name__}")
+        self.params = params
+        self._dimming = _DimmingCache(params)
+        self._rng = np.random.default_rng(seed)
+
+    def reset(self, seed: int | None = None) -> None:
+        """Re-seed the allocator's generator."""
+        self._rng = np.random.default_rng(seed)
+
+    def decide(self, observation: Observation) -> Allocation:
+        rng = self._rng
+        n_users, n_leds = np.shape(observation.csi_hat)
+        dim = self._dimming.get(n_leds)
+        active = rng.choice(n_leds, size=dim.n_active, replace=False)
+        mask = np.zeros(n_leds, dtype=bool)
+        mask[active] = True
+        w = rng.uniform(0.0, 1.0, size=(n_leds, n_users)) * rng.choice([-1.0, 1.0], size=(n_leds, n_users))
+        l1 = np.abs(w).sum(axis=1, keepdims=True)
+        row_norm = rng.uniform(0.0, 1.0, size=(n_leds, 1)) * dim.swing_a
+        w = np.where(l1 > 0, w / np.maximum(l1, _EPS) * row_norm, 0.0)
+        w[~mask] = 0.0
+        d = rng.normal(size=3)
+        d /= max(float(np.linalg.norm(d)), _EPS)
+        vel = d * self.params.flight.v_max_m_s * rng.uniform() ** (1.0 / 3.0)
+        return Allocation(precoder_a=w, led_mask=mask, i_dc_a=dim.i_dc_a, velocity_wish_m_s=vel,
+                          sic_order=None, source=self.name)

@@ -1,0 +1,179 @@
+"""Learned policies as allocators: ``decide(observation) -> Allocation``, save and load.
+
+A policy file (``torch.save`` of a plain dict, a few hundred kB) holds the actor's weights,
+its network shape, the action mode, the algorithm, the parameters it was trained on
+(``SystemParams.to_dict()``), the training command and a format version. Loading a file
+with another format version, or for another number of LEDs / users than the parameters in
+use, is a one-line :class:`PolicyError` (a ``ValueError``).
+
+:func:`load_allocator` is what the companion and the experiments call::
+
+    load_allocator("meta-sac", params)    # the committed model for params' N and K
+    load_allocator("sac", params)
+    load_allocator("models/x.pt", params) # a file
+    load_allocator("greedy" | "random" | "oracle", params)
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from vlc.alloc.common import Actor
+from vlc.alloc.types import Allocation, Allocator, Observation
+from vlc.env import (
+    ACTION_MODES,
+    EnvConstants,
+    action_dim,
+    decode_action,
+    encode_observation,
+    observation_dim,
+)
+from vlc.params import SystemParams
+
+log = logging.getLogger(__name__)
+
+POLICY_FORMAT = "uav-vlc-policy"
+POLICY_VERSION = 1
+MODELS_DIR = Path(__file__).resolve().parents[2] / "models"
+LEARNED = ("meta-sac", "sac")
+BUILTIN = ("greedy", "random", "oracle")
+
+
+class PolicyError(ValueError):
+    """A policy file that cannot be used with these parameters (one-line message)."""
+
+
+def model_path(algo: str, params: SystemParams, models_dir: Path | None = None) -> Path:
+    """``models/<algo>_<profile>_n<N>_k<K>.pt`` for these parameters."""
+    d = models_dir or MODELS_DIR
+    return d / f"{algo}_{params.name}_n{params.led.n_leds}_k{params.comm.n_users}.pt"
+
+
+class PolicyAllocator:
+    """A trained actor wrapped as an :class:`~vlc.alloc.types.Allocator` (deterministic:
+    the mean action). ``decide`` costs one small MLP forward pass plus the decoding."""
+
+    def __init__(self, actor: Actor, params: SystemParams, *, action_mode: str, algo: str,
+                 meta: dict[str, Any] | None = None) -> None:
+        self.actor = actor.eval()
+        self.params = params
+        self.action_mode = action_mode
+        self.algo = algo
+        self.name = algo
+        self.meta = meta or {}
+        self.c = EnvConstants.from_params(params)
+
+    @torch.inference_mode()
+    def decide(self, observation: Observation) -> Allocation:
+        """The allocation for one observation (W [N, K] A, LED mask [N], I_DC, v_wish [3])."""
+        h = np.asarray(observation.csi_hat, dtype=np.float32)
+        if h.shape != (self.c.n_users, self.c.n_leds):
+            raise ValueError(f"observation has csi_hat shape {h.shape}, this {self.algo} policy needs "
+                             f"(K={self.c.n_users}, N={self.c.n_leds})")
+        ht = torch.from_numpy(h)[None]
+        x = encode_observation(ht, torch.as_tensor(np.asarray(observation.uav_pos_m, np.float32))[None],
+                               torch.as_tensor(np.asarray(observation.uav_vel_m_s, np.float32))[None],
+                               torch.tensor([float(observation.slots_left)]), self.c)
+        raw = self.actor.act_mean(x)
+        w, mask, v = decode_action(raw, ht, self.c, self.action_mode)  # type: ignore[arg-type]
+        return Allocation(precoder_a=w[0].double().numpy(), led_mask=mask[0].numpy() > 0.5,
+                          i_dc_a=self.c.i_dc_a, velocity_wish_m_s=v[0].double().numpy(), source=self.name)
+
+    @torch.inference_mode()
+    def act(self, obs: torch.Tensor) -> torch.Tensor:
+        """Deterministic raw actions [B, D] for policy inputs [B, O] (batched evaluation)."""
+        return self.actor.act_mean(obs)
+
+
+def save_policy(path: str | Path, actor: Actor, params: SystemParams, *, algo: str, action_mode: str,
+                hidden: tuple[int, ...], info: dict[str, Any] | None = None) -> Path:
+    """Write a policy file (atomically: a temporary file renamed into place)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    blob = {
+        "format": POLICY_FORMAT, "version": POLICY_VERSION, "algo": algo, "action_mode": action_mode,
+        "hidden": list(hidden), "n_obs": observation_dim(params), "n_act": action_dim(params, action_mode),  # type: ignore[arg-type]
+        "n_leds": params.led.n_leds, "n_users": params.comm.n_users, "params": params.to_dict(),
+        "actor": {k: v.detach().clone() for k, v in actor.state_dict().items()},
+        "info": dict(info or {}),
+    }
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    torch.save(blob, tmp)
+    tmp.replace(path)
+    return path
+
+
+def load_policy(path: str | Path, params: SystemParams | None = None) -> PolicyAllocator:
+    """Load a policy file; with ``params`` check that N and K match (else :class:`PolicyError`)."""
+    path = Path(path)
+    if not path.is_file():
+        raise PolicyError(f"policy file {str(path)!r} does not exist")
+    try:
+        blob = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch raises many kinds for a corrupt or foreign file
+        raise PolicyError(f"{path}: not a policy file ({type(exc).__name__}: {str(exc).splitlines()[0][:120]})") from exc
+    if not isinstance(blob, dict) or blob.get("format") != POLICY_FORMAT:
+        raise PolicyError(f"{path}: not a {POLICY_FORMAT} file")
+    if blob.get("version") != POLICY_VERSION:
+        raise PolicyError(f"{path}: policy format version {blob.get('version')!r}, this code reads version {POLICY_VERSION}")
+    saved = SystemParams.from_dict(blob["params"])
+    use = params or saved
+    if (blob["n_leds"], blob["n_users"]) != (use.led.n_leds, use.comm.n_users):
+        raise PolicyError(f"{path}: policy is for N={blob['n_leds']} LEDs, K={blob['n_users']} users; "
+                          f"the parameters have N={use.led.n_leds}, K={use.comm.n_users}")
+    mode = blob["action_mode"]
+    if mode not in ACTION_MODES:
+        raise PolicyError(f"{path}: unknown action mode {mode!r}")
+    if (blob["n_obs"], blob["n_act"]) != (observation_dim(use), action_dim(use, mode)):
+        raise PolicyError(f"{path}: network shape ({blob['n_obs']} in, {blob['n_act']} out) does not fit "
+                          f"these parameters ({observation_dim(use)}, {action_dim(use, mode)})")
+    if params is not None and params.to_dict() != blob["params"]:
+        diff = _param_diff(blob["params"], params.to_dict())
+        log.warning("%s was trained with other parameters (%s); using it anyway", path, diff)
+    actor = Actor(blob["n_obs"], blob["n_act"], tuple(blob["hidden"]))
+    try:
+        actor.load_state_dict(blob["actor"])
+    except RuntimeError as exc:
+        raise PolicyError(f"{path}: actor weights do not match the recorded shape ({str(exc).splitlines()[0][:120]})") from exc
+    return PolicyAllocator(actor, use, action_mode=mode, algo=blob["algo"],
+                           meta={"path": str(path), **blob.get("info", {})})
+
+
+def _param_diff(a: dict[str, Any], b: dict[str, Any]) -> str:
+    out = []
+    for g in a:
+        if isinstance(a[g], dict) and isinstance(b.get(g), dict):
+            out += [f"{g}.{k}: {a[g][k]!r} -> {b[g].get(k)!r}" for k in a[g] if a[g][k] != b[g].get(k)]
+        elif a[g] != b.get(g):
+            out.append(f"{g}: {a[g]!r} -> {b.get(g)!r}")
+    return ", ".join(out[:4]) + (" ..." if len(out) > 4 else "")
+
+
+def load_allocator(spec: str, params: SystemParams, *, seed: int = 0,
+                   models_dir: Path | None = None) -> Allocator:
+    """An allocator by name or file (see the module docstring)."""
+    if spec == "greedy":
+        from vlc.alloc.baselines import GreedyAllocator
+        return GreedyAllocator(params)
+    if spec == "random":
+        from vlc.alloc.baselines import RandomAllocator
+        return RandomAllocator(params, seed=seed)
+    if spec == "oracle":
+        from vlc.alloc.oracle import OracleAllocator
+        return OracleAllocator(params)
+    if spec in LEARNED:
+        path = model_path(spec, params, models_dir)
+        if not path.is_file():
+            have = sorted(p.name for p in (models_dir or MODELS_DIR).glob(f"{spec}_*.pt"))
+            raise PolicyError(f"no committed {spec} model for profile {params.name!r}, N={params.led.n_leds}, "
+                              f"K={params.comm.n_users} ({path.name}); available: {', '.join(have) or 'none'}")
+        return load_policy(path, params)
+    p = Path(spec)
+    if p.suffix == ".pt" or p.exists():
+        return load_policy(p, params)
+    raise PolicyError(f"unknown allocator {spec!r}; use a policy file or one of {', '.join(LEARNED + BUILTIN)}")

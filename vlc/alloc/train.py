@@ -1,0 +1,207 @@
+"""``uav-vlc train``: train a SAC or Meta-SAC allocator on the batched environment.
+
+    uav-vlc train --algo meta-sac --profile physical --leds 10 --steps 600000 --seed 1 \\
+        --out models/meta-sac_physical_n10_k4.pt
+
+Shows a progress bar (slot-steps/s, training return, feasible fraction, power), evaluates
+the deterministic policy on held-out tasks every ``--eval-every`` slot-steps, writes
+TensorBoard scalars (``--logdir``), checkpoints every ``--checkpoint-every`` seconds to
+``OUT.ckpt`` (``--resume`` continues from it) and writes the policy file ``OUT`` plus the
+learning curve ``OUT.json`` at the end. Ctrl-C stops cleanly: the checkpoint and the policy
+file are written before exiting with status 130.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import logging
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+log = logging.getLogger(__name__)
+
+EVAL_SEED = 20_261_213  # held-out tasks: never drawn by a training run (different stream)
+PRESETS = ("default", "smoke")
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--algo", choices=("sac", "meta-sac"), required=True, help="learning algorithm")
+    p.add_argument("--profile", default="physical", help="parameter profile (physical | paper)")
+    p.add_argument("--leds", type=int, default=None, help="number of LEDs N (default: the profile's)")
+    p.add_argument("--users", type=int, default=None, help="number of users K (default: the profile's)")
+    p.add_argument("--steps", type=int, default=None,
+                   help="training budget in slot-steps summed over parallel missions")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", type=Path, default=None,
+                   help="policy file (default models/<algo>_<profile>_n<N>_k<K>.pt)")
+    p.add_argument("--preset", choices=PRESETS, default="default",
+                   help="smoke: a seconds-long run with small networks (tests, CI)")
+    p.add_argument("--action-mode", choices=("full", "structured"), default=None,
+                   help="full W (the paper) or per-user powers on matched beams")
+    p.add_argument("--eval-every", type=int, default=None, help="slot-steps between evaluations")
+    p.add_argument("--eval-tasks", type=int, default=None, help="held-out tasks per evaluation")
+    p.add_argument("--checkpoint-every", type=float, default=60.0, help="seconds between checkpoints")
+    p.add_argument("--resume", action="store_true", help="continue from OUT.ckpt if it exists")
+    p.add_argument("--logdir", type=Path, default=None, help="TensorBoard directory (default runs/<name>)")
+    p.add_argument("--no-tensorboard", action="store_true")
+    p.add_argument("--time-limit", type=float, default=None, help="stop after this many seconds")
+    p.add_argument("--second-order", action="store_true", help="meta-sac: second-order MAML (torch.func)")
+    p.add_argument("--threads", type=int, default=1, help="torch threads (1 or 2 on a shared machine)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar (log lines instead)")
+
+
+def _configs(args: argparse.Namespace) -> tuple[Any, int, int, int]:
+    """(config, steps, eval_every, eval_tasks) for the algorithm and preset."""
+    from vlc.alloc.meta_sac import MetaSACConfig
+    from vlc.alloc.sac import SACConfig
+
+    mode = args.action_mode or "structured"
+    if args.preset == "smoke":
+        common = {"hidden": (64, 64), "batch_size": 128, "learning_starts": 512, "action_mode": mode,
+                  "buffer_size": 50_000}
+        cfg: Any = (SACConfig(n_envs=32, updates_per_step=1, **common) if args.algo == "sac" else
+                    MetaSACConfig(n_tasks=8, envs_per_task=4, meta_batch=4, support_size=64, query_size=64,
+                                  updates_per_step=1, first_order=not args.second_order, **common))
+        steps, every, n_eval = 20_000, 10_000, 8
+    else:
+        cfg = (SACConfig(action_mode=mode) if args.algo == "sac" else
+               MetaSACConfig(action_mode=mode, first_order=not args.second_order))
+        steps, every, n_eval = 600_000, 60_000, 32
+    return cfg, args.steps or steps, args.eval_every or every, args.eval_tasks or n_eval
+
+
+def heldout_tasks(params: Any, n: int) -> list[Any]:
+    """The ``n`` held-out evaluation tasks (a fixed seed stream no training run uses)."""
+    import numpy as np
+
+    from vlc.env import sample_task
+
+    rng = np.random.default_rng(EVAL_SEED)
+    return [sample_task(rng, params) for _ in range(n)]
+
+
+def run(args: argparse.Namespace) -> int:
+    import torch
+    from tqdm import tqdm
+
+    from vlc._backend import tune_allocator_for_batches
+    from vlc.alloc.meta_sac import MetaSACTrainer, evaluate_on_tasks
+    from vlc.alloc.policy import model_path, save_policy
+    from vlc.alloc.sac import SACTrainer
+    from vlc.params import profile
+
+    torch.set_num_threads(max(1, int(args.threads)))
+    tune_allocator_for_batches()
+    params = profile(args.profile)
+    if args.leds is not None:
+        params = params.with_(led={"n_leds": args.leds})
+    if args.users is not None:
+        params = params.with_(comm={"n_users": args.users})
+    cfg, steps, eval_every, n_eval = _configs(args)
+    if steps < 1:
+        raise ValueError(f"--steps must be >= 1, got {steps}")
+    out: Path = args.out or model_path(args.algo, params)
+    ckpt = out.with_suffix(out.suffix + ".ckpt")
+    curve_path = out.with_suffix(".json")
+    name = out.stem
+    trainer: Any = SACTrainer(params, cfg, args.seed) if args.algo == "sac" else MetaSACTrainer(params, cfg, args.seed)
+    curve: list[dict[str, float]] = []
+    wall0 = 0.0
+    if args.resume and ckpt.is_file():
+        blob = torch.load(ckpt, map_location="cpu", weights_only=False)
+        if blob.get("algo") != args.algo or blob.get("params") != params.to_dict():
+            raise ValueError(f"{ckpt} is a checkpoint of another run ({blob.get('algo')}, other parameters); "
+                             "delete it or drop --resume")
+        trainer.load_state_dict(blob["trainer"])
+        curve, wall0 = list(blob.get("curve", [])), float(blob.get("wall_s", 0.0))
+        log.info("resumed %s at %d slot-steps", ckpt, trainer.env_steps)
+        print(f"resumed from {ckpt} at {trainer.env_steps} slot-steps", file=sys.stderr)
+    writer = None
+    if not args.no_tensorboard:
+        from torch.utils.tensorboard import SummaryWriter
+        writer = SummaryWriter(str(args.logdir or Path("runs") / name))
+    eval_tasks = heldout_tasks(params, n_eval)
+    command = "uav-vlc train " + " ".join(sys.argv[2:]) if sys.argv[1:2] == ["train"] else " ".join(sys.argv)
+
+    def evaluate() -> dict[str, float]:
+        ev = evaluate_on_tasks(trainer.policy_actor(), params, eval_tasks, cfg.action_mode, seed=EVAL_SEED)
+        row = {"env_steps": trainer.env_steps, "episodes": trainer.episodes, "updates": trainer.updates,
+               "wall_s": wall0 + time.perf_counter() - t0, **{k: float(v.mean()) for k, v in ev.items()}}
+        curve.append(row)
+        if writer:
+            for k in ("return", "feasible", "power_w", "ee"):
+                writer.add_scalar(f"eval/{k}", row[k], trainer.env_steps)
+        return row
+
+    def save(final: bool) -> None:
+        blob = {"algo": args.algo, "params": params.to_dict(), "trainer": trainer.state_dict(), "curve": curve,
+                "wall_s": wall0 + time.perf_counter() - t0, "config": dataclasses.asdict(cfg)}
+        tmp = ckpt.with_suffix(".tmp")
+        ckpt.parent.mkdir(parents=True, exist_ok=True)
+        torch.save(blob, tmp)
+        tmp.replace(ckpt)
+        info = {"command": command, "seed": args.seed, "env_steps": trainer.env_steps,
+                "updates": trainer.updates, "wall_s": round(blob["wall_s"], 1), "final": final,
+                "config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(cfg).items()},
+                "eval": curve[-1] if curve else None}
+        save_policy(out, trainer.policy_actor(), params, algo=args.algo, action_mode=cfg.action_mode,
+                    hidden=cfg.hidden, info=info)
+        curve_path.write_text(json.dumps({"info": info, "curve": curve}, indent=1))
+
+    t0 = time.perf_counter()
+    last_ckpt = t0
+    next_eval = (trainer.env_steps // eval_every) * eval_every if curve else 0
+    bar = tqdm(total=steps, initial=min(trainer.env_steps, steps), unit="step", unit_scale=True,
+               disable=args.no_progress, dynamic_ncols=True, desc=name)
+    stats: dict[str, float] = {}
+    status = 0
+    try:
+        while trainer.env_steps < steps:
+            if trainer.env_steps >= next_eval:
+                row = evaluate()
+                next_eval += eval_every
+                if args.no_progress:
+                    print(f"{name}: {trainer.env_steps} steps eval return {row['return']:.2f} "
+                          f"feasible {row['feasible']:.3f} power {row['power_w']:.1f} W ee {row['ee']:.4f}", flush=True)
+            before = trainer.env_steps
+            s = trainer.iteration()
+            bar.update(min(trainer.env_steps, steps) - min(before, steps))
+            if "train/return" in s:
+                stats = s
+                if writer:
+                    for k, v in s.items():
+                        writer.add_scalar(k, v, trainer.env_steps)
+                el = time.perf_counter() - t0
+                bar.set_postfix_str(f"{(trainer.env_steps - before) and bar.format_dict['rate'] or 0:.0f}/s "
+                                    f"ret {s['train/return']:.1f} feas {s['train/feasible']:.2f} "
+                                    f"P {s['train/power_w']:.0f}W", refresh=False)
+                _ = el
+            now = time.perf_counter()
+            if now - last_ckpt >= args.checkpoint_every:
+                save(final=False)
+                last_ckpt = now
+            if args.time_limit is not None and now - t0 >= args.time_limit:
+                log.warning("time limit %.0f s reached at %d slot-steps", args.time_limit, trainer.env_steps)
+                break
+        evaluate()
+        save(final=True)
+    except KeyboardInterrupt:
+        save(final=False)
+        print(f"\ninterrupted at {trainer.env_steps} slot-steps; checkpoint {ckpt}, policy {out} "
+              "(resume with --resume)", file=sys.stderr)
+        status = 130
+    finally:
+        bar.close()
+        if writer:
+            writer.close()
+    if status == 0:
+        last = curve[-1]
+        print(f"{out}: {trainer.env_steps} slot-steps, {trainer.updates} updates, "
+              f"{wall0 + time.perf_counter() - t0:.0f} s; held-out return {last['return']:.2f}, "
+              f"feasible {last['feasible']:.3f}, power {last['power_w']:.1f} W, EE {last['ee']:.4f}")
+    _ = stats
+    return status

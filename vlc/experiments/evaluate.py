@@ -1,0 +1,322 @@
+"""``uav-vlc evaluate``: score an allocator on held-out tasks.
+
+Protocol (the same for every allocator, learned or not):
+
+- Tasks: ``n_tasks`` tasks from :func:`vlc.env.sample_task`, drawn from the generator
+  ``SeedSequence((seed, EVAL_STREAM))``; training streams are seeded differently, and task
+  seeds live in [0, 2^62), so a held-out task coincides with a training task with
+  probability ~1e-15.
+- Missions: all tasks fly together in :class:`vlc.env.BatchedUavVlcEnv` (float64), which
+  draws the imperfect CSI per slot, projects the velocity wish onto C4-C7 and the return
+  home, and scores every slot with :func:`vlc.system.evaluate_slot` -- the same numbers the
+  learned allocators were trained on. Every slot, each mission's allocator gets the
+  mission's :class:`~vlc.alloc.types.Observation` and returns an Allocation via ``decide()``.
+  The CSI noise generator is reseeded with ``seed`` so every allocator sees the same draws.
+- Statistics: per task, the slot means of each metric; across tasks, the mean and the 95 %
+  Student-t interval (:mod:`vlc.experiments.stats`). Tasks are the unit of replication.
+  Decision latency is timed per ``decide()`` call with the injected clock (median, p95, max).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import sys
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from vlc.alloc.types import Allocation, Allocator
+from vlc.params import PROFILES, SystemParams, profile
+
+log = logging.getLogger(__name__)
+
+EVAL_STREAM = 0x6576616C  # "eval": the held-out task stream, distinct from training seeds
+POLICY_NAMES = ("greedy", "random", "oracle", "meta-sac", "sac", "ppo")
+
+# metric name -> (description, unit) ; all are per-task slot means
+METRICS: dict[str, tuple[str, str]] = {
+    "sum_rate": ("sum rate", "bit/s/Hz"),
+    "p_tot": ("total power P_tot", "W"),
+    "p_led": ("LED power P_led", "W"),
+    "p_tx": ("transmit power P_led + P_cir", "W"),
+    "p_prop": ("propulsion power", "W"),
+    "ee": ("energy efficiency sum rate / P_tot", "bit/J/Hz"),
+    "ee_tx": ("sum rate / transmit power", "bit/J/Hz"),
+    "feasible": ("feasible-slot fraction", "1"),
+    "qos": ("fraction of users meeting R_min", "1"),
+    "home_error": ("distance from home at the end", "m"),
+}
+
+
+class EvaluationError(ValueError):
+    """A bad evaluation request (unknown policy, missing model, bad size)."""
+
+
+def params_for(profile_name: str, *, n_leds: int | None = None, n_users: int | None = None,
+               p_max_w: float | None = None, r_min_bit_s_hz: float | None = None,
+               n_slots: int | None = None) -> SystemParams:
+    """The profile with the evaluation's overrides applied (None keeps the profile's value)."""
+    p = profile(profile_name)
+    led: dict[str, Any] = {} if n_leds is None else {"n_leds": int(n_leds)}
+    comm: dict[str, Any] = {}
+    if n_users is not None:
+        comm["n_users"] = int(n_users)
+    if p_max_w is not None:
+        comm["p_max_w"] = float(p_max_w)
+    if r_min_bit_s_hz is not None:
+        comm["r_min_bit_s_hz"] = float(r_min_bit_s_hz)
+    flight: dict[str, Any] = {} if n_slots is None else {"n_slots": int(n_slots)}
+    return p.with_(led=led, comm=comm, flight=flight)
+
+
+def make_allocator(spec: str, params: SystemParams, *, seed: int = 0) -> Allocator:
+    """An allocator from a name (:data:`POLICY_NAMES`) or a model file.
+
+    ``.zip`` files are PPO models (:mod:`vlc.alloc.ppo`); other files and ``meta-sac``/
+    ``sac`` go to :func:`vlc.alloc.policy.load_allocator`. ``seed`` seeds ``random``.
+    """
+    if spec == "greedy":
+        from vlc.alloc.baselines import GreedyAllocator
+
+        return GreedyAllocator(params)
+    if spec == "random":
+        from vlc.alloc.baselines import RandomAllocator
+
+        return RandomAllocator(params, seed=seed)
+    if spec == "oracle":
+        try:
+            from vlc.alloc.oracle import OracleAllocator
+        except ImportError as exc:
+            raise EvaluationError(f"the oracle is not available in this checkout: {exc}") from exc
+        return OracleAllocator(params)
+    if spec == "ppo" or spec.endswith(".zip"):
+        from vlc.alloc.ppo import load_ppo
+
+        return load_ppo(spec, params)
+    if spec in ("meta-sac", "sac") or Path(spec).exists():
+        try:
+            from vlc.alloc.policy import load_allocator
+        except ImportError as exc:
+            raise EvaluationError(f"learned allocators are not available in this checkout: {exc}") from exc
+        try:
+            return load_allocator(spec, params)
+        except FileNotFoundError as exc:
+            raise EvaluationError(str(exc)) from exc
+    raise EvaluationError(
+        f"unknown policy {spec!r}: give a model file or one of {', '.join(POLICY_NAMES)}")
+
+
+def held_out_tasks(params: SystemParams, n_tasks: int, seed: int) -> list[Any]:
+    """``n_tasks`` tasks of the held-out stream for ``seed`` (see the module docstring)."""
+    from vlc.env import sample_tasks
+
+    if n_tasks < 1:
+        raise EvaluationError(f"need at least one task, got {n_tasks}")
+    rng = np.random.default_rng(np.random.SeedSequence((int(seed), EVAL_STREAM)))
+    return sample_tasks(rng, params, int(n_tasks))
+
+
+@dataclass
+class EvalResult:
+    """Per-task slot means (``per_task[metric]`` [T]) and their summaries."""
+
+    policy: str
+    params: SystemParams
+    seed: int
+    task_seeds: list[int]
+    per_task: dict[str, list[float]]
+    latency_ms: dict[str, float]
+    n_slots: int
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def summary(self, confidence: float = 0.95) -> dict[str, dict[str, float]]:
+        from vlc.experiments.stats import mean_ci
+
+        return {k: mean_ci(v, confidence).to_dict() for k, v in self.per_task.items()}
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "policy": self.policy, "profile": self.params.name, "seed": self.seed,
+            "n_leds": self.params.led.n_leds, "n_users": self.params.comm.n_users,
+            "p_max_w": self.params.comm.p_max_w, "r_min_bit_s_hz": self.params.comm.r_min_bit_s_hz,
+            "n_tasks": len(self.task_seeds), "n_slots": self.n_slots, "task_seeds": self.task_seeds,
+            "summary": self.summary(), "per_task": self.per_task, "latency_ms": self.latency_ms,
+            **self.extra,
+        }
+
+
+def _no_clock() -> float:
+    return math.nan
+
+
+def evaluate_allocators(allocators: Sequence[Allocator], params: SystemParams, tasks: Sequence[Any], *,
+                        seed: int = 0, clock: Callable[[], float] | None = None,
+                        on_slot: Callable[[int, int], None] | None = None) -> EvalResult:
+    """Fly ``tasks`` (one mission each) with ``allocators[i]`` deciding mission i.
+
+    One allocator per mission, so stateful allocators (random's generator, an adapting
+    policy) keep one state per mission; pass the same object repeatedly for a stateless one.
+    clock: a monotonic clock in seconds (e.g. ``time.perf_counter``) to time ``decide()``;
+    None skips timing. on_slot(slot, n_slots) is called after every slot (progress).
+    """
+    import torch
+
+    from vlc import noma
+    from vlc.env import BatchedUavVlcEnv
+
+    n = len(tasks)
+    if len(allocators) != n:
+        raise EvaluationError(f"{len(allocators)} allocators for {n} tasks")
+    env = BatchedUavVlcEnv(params, n, dtype=torch.float64, seed=seed)
+    env.reset(list(tasks), seed=seed)
+    n_slots = params.flight.n_slots
+    tick = clock or _no_clock
+    lat: list[float] = []
+    acc = {k: np.zeros(n) for k in ("sum_rate", "p_tot", "p_led", "p_tx", "p_prop", "ee", "ee_tx",
+                                    "feasible", "qos")}
+    r_min = params.comm.r_min_bit_s_hz
+    for slot in range(n_slots):
+        decisions: list[Allocation] = []
+        for i in range(n):
+            obs = env.observation(i)
+            t0 = tick()
+            a = allocators[i].decide(obs)
+            lat.append(1e3 * (tick() - t0))
+            decisions.append(a)
+        w = torch.as_tensor(np.stack([np.asarray(a.precoder_a, float) for a in decisions]))
+        mask = torch.as_tensor(np.stack([np.asarray(a.led_mask, float) for a in decisions]))
+        v = torch.as_tensor(np.stack([np.asarray(a.velocity_wish_m_s, float) for a in decisions]))
+        order = None
+        if any(a.sic_order is not None for a in decisions):
+            default = noma.sic_order(env.h_hat, w, mask, validate=False)
+            order = torch.stack([torch.as_tensor(np.asarray(a.sic_order), dtype=torch.long)
+                                 if a.sic_order is not None else default[i]
+                                 for i, a in enumerate(decisions)])
+        i_dc = {float(a.i_dc_a) for a in decisions}
+        if len(i_dc) != 1:
+            raise EvaluationError(f"allocations of one slot use different DC biases {sorted(i_dc)}")
+        _, _, _, info = env.step_decoded(w, mask, v, order=order, i_dc_a=i_dc.pop())
+        m = info["metrics"]
+        sr = m.sum_rate_bit_s_hz.numpy()
+        p_tx = (m.p_led_w + m.p_cir_w).numpy()
+        acc["sum_rate"] += sr
+        acc["p_tot"] += m.p_tot_w.numpy()
+        acc["p_led"] += m.p_led_w.numpy()
+        acc["p_tx"] += p_tx
+        acc["p_prop"] += m.p_prop_w.numpy()
+        acc["ee"] += m.ee_bit_j_hz.numpy()
+        acc["ee_tx"] += sr / p_tx
+        acc["feasible"] += m.feasible.numpy().astype(float)
+        acc["qos"] += (m.rates_bit_s_hz.numpy() >= r_min - 1e-9).mean(-1)
+        if on_slot is not None:
+            on_slot(slot, n_slots)
+    per_task = {k: (v / n_slots).tolist() for k, v in acc.items()}
+    home = torch.tensor(params.flight.home_m, dtype=torch.float64)
+    per_task["home_error"] = torch.linalg.vector_norm(env.pos - home, dim=-1).tolist()
+    la = np.asarray(lat)
+    latency = ({"median": float(np.median(la)), "p95": float(np.percentile(la, 95)),
+                "max": float(la.max()), "n": int(la.size)}
+               if clock is not None and la.size else {})
+    name = getattr(allocators[0], "name", type(allocators[0]).__name__) if n else ""
+    return EvalResult(policy=str(name), params=params, seed=seed,
+                      task_seeds=[int(t.seed) for t in tasks], per_task=per_task,
+                      latency_ms=latency, n_slots=n_slots)
+
+
+def evaluate(spec: str, params: SystemParams, n_tasks: int, seed: int, *,
+             clock: Callable[[], float] | None = None,
+             on_slot: Callable[[int, int], None] | None = None) -> EvalResult:
+    """Build the allocator(s) for ``spec`` and evaluate them on held-out tasks."""
+    tasks = held_out_tasks(params, n_tasks, seed)
+    if spec == "random":  # one generator per mission, seeded from the task stream
+        allocs = [make_allocator("random", params, seed=seed * 100_003 + i) for i in range(n_tasks)]
+    else:
+        a = make_allocator(spec, params, seed=seed)
+        allocs = [a] * n_tasks
+    res = evaluate_allocators(allocs, params, tasks, seed=seed, clock=clock, on_slot=on_slot)
+    res.policy = spec
+    return res
+
+
+# ----------------------------------------------------------------------------- CLI
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--policy", required=True,
+                        help=f"a model file, or one of: {', '.join(POLICY_NAMES)}")
+    parser.add_argument("--profile", default="physical", choices=PROFILES, help="parameter profile")
+    parser.add_argument("--leds", type=int, default=None, help="N, LEDs in the array (default: profile)")
+    parser.add_argument("--users", type=int, default=None, help="K, users (default: profile)")
+    parser.add_argument("--p-max", type=float, default=None, help="P_max [W] (default: profile)")
+    parser.add_argument("--r-min", type=float, default=None, help="R_min [bit/s/Hz] (default: profile)")
+    parser.add_argument("--slots", type=int, default=None, help="L, slots per mission (default: profile)")
+    parser.add_argument("--tasks", type=int, default=20, help="held-out tasks (missions), default 20")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the held-out task stream")
+    parser.add_argument("--json", action="store_true", help="print the result as JSON")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def format_table(res: dict[str, Any]) -> str:
+    """The human-readable summary of one evaluation (``EvalResult.to_dict()``)."""
+    lines = [
+        f"policy {res['policy']}  profile {res['profile']}  N={res['n_leds']}  K={res['n_users']}  "
+        f"P_max={res['p_max_w']:g} W  R_min={res['r_min_bit_s_hz']:g} bit/s/Hz",
+        f"{res['n_tasks']} held-out tasks x {res['n_slots']} slots, seed {res['seed']}; "
+        "mean and 95 % CI over tasks",
+        "",
+        f"{'metric':40s} {'mean':>12s} {'95 % CI':>27s}",
+    ]
+    for k, (desc, unit) in METRICS.items():
+        s = res["summary"].get(k)
+        if s is None:
+            continue
+        lines.append(f"{desc + ' [' + unit + ']':40s} {s['mean']:12.5g} "
+                     f"[{s['low']:12.5g}, {s['high']:12.5g}]")
+    lat = res.get("latency_ms") or {}
+    if lat:
+        lines.append(f"{'decision latency [ms]':40s} median {lat['median']:.3g}, p95 {lat['p95']:.3g}, "
+                     f"max {lat['max']:.3g} (n={lat['n']}; shared, loaded 2-core machine)")
+    return "\n".join(lines)
+
+
+def run(args: argparse.Namespace) -> int:
+    import time
+
+    import torch
+
+    torch.set_num_threads(1)
+    try:
+        params = params_for(args.profile, n_leds=args.leds, n_users=args.users, p_max_w=args.p_max,
+                            r_min_bit_s_hz=args.r_min, n_slots=args.slots)
+    except ValueError as exc:
+        print(f"uav-vlc evaluate: {exc}", file=sys.stderr)
+        return 2
+    bar = None
+    if not args.no_progress and sys.stderr.isatty():
+        from tqdm import tqdm
+
+        bar = tqdm(total=params.flight.n_slots, desc=f"evaluate {args.policy}", unit="slot")
+
+    def on_slot(slot: int, total: int) -> None:
+        if bar is not None:
+            bar.update(1)
+
+    try:
+        res = evaluate(args.policy, params, args.tasks, args.seed, clock=time.perf_counter,
+                       on_slot=on_slot)
+    except ValueError as exc:  # EvaluationError and bad parameters
+        print(f"uav-vlc evaluate: {exc}", file=sys.stderr)
+        return 2
+    finally:
+        if bar is not None:
+            bar.close()
+    out = res.to_dict()
+    if args.json:
+        print(json.dumps(out, indent=1))
+    else:
+        print(format_table(out))
+    return 0

@@ -1,0 +1,112 @@
+"""PNG figures of the reproduction (matplotlib, Agg backend; no display needed)."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+N_COLORS = {1: "tab:red", 10: "tab:blue", 20: "tab:green"}
+POLICY_STYLES = {"meta-sac": "-", "sac": "--", "ppo": "-.", "oracle": ":", "greedy": (0, (5, 1, 1, 1)),
+                 "random": (0, (1, 1))}
+POLICY_MARKERS = {"meta-sac": "o", "sac": "s", "ppo": "^", "oracle": "D", "greedy": "x", "random": "."}
+
+
+@dataclass
+class Series:
+    """One line: x values and mean with a [low, high] band (NaN where missing)."""
+
+    label: str
+    x: list[float]
+    mean: list[float]
+    low: list[float] = field(default_factory=list)
+    high: list[float] = field(default_factory=list)
+    color: str | None = None
+    linestyle: object = "-"
+    marker: str | None = "o"
+
+
+def _plt():  # type: ignore[no-untyped-def]
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def plot_series(series: Sequence[Series], *, xlabel: str, ylabel: str, title: str, path: str | Path,
+                note: str = "", logy: bool = False, hlines: Sequence[tuple[str, float, float, float]] = ()
+                ) -> Path:
+    """Lines with 95 % CI error bars; hlines: (label, mean, low, high) drawn as flat bands."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(6.4, 4.2), dpi=120)
+    for s in series:
+        pts = [(x, m, lo, hi) for x, m, lo, hi in zip(s.x, s.mean, s.low or s.mean, s.high or s.mean, strict=False)
+               if m is not None and math.isfinite(m)]
+        if not pts:
+            continue
+        xs, ms, los, his = zip(*pts, strict=True)
+        yerr = [[max(m - lo, 0.0) if math.isfinite(lo) else 0.0 for m, lo in zip(ms, los, strict=True)],
+                [max(hi - m, 0.0) if math.isfinite(hi) else 0.0 for m, hi in zip(ms, his, strict=True)]]
+        ax.errorbar(xs, ms, yerr=yerr, label=s.label, color=s.color, linestyle=s.linestyle,
+                    marker=s.marker, capsize=3, markersize=4, linewidth=1.4)
+    for label, m, lo, hi in hlines:
+        if not math.isfinite(m):
+            continue
+        line = ax.axhline(m, color="gray", linestyle="--", linewidth=1.2, label=label)
+        if math.isfinite(lo) and math.isfinite(hi):
+            ax.axhspan(lo, hi, color=line.get_color(), alpha=0.15)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title, fontsize=10)
+    if logy:
+        ax.set_yscale("log")
+    ax.grid(True, alpha=0.3)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=7, ncol=2)
+    if note:
+        fig.text(0.01, 0.005, note, fontsize=6, color="dimgray", ha="left", va="bottom")
+    fig.tight_layout(rect=(0, 0.03 if note else 0, 1, 1))
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(p)
+    plt.close(fig)
+    return p
+
+
+def plot_table_bars(rows: dict[str, dict[int, tuple[float, float, float]]], paper: dict[str, Sequence[float]],
+                    leds: Sequence[int], *, ylabel: str, title: str, path: str | Path, note: str = "") -> Path:
+    """Grouped bars of Table I: ours (with CI) per policy and N, the paper's values as dots."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(6.4, 4.2), dpi=120)
+    names = list(rows)
+    width = 0.8 / max(len(leds), 1)
+    for j, n in enumerate(leds):
+        xs, ms, errs = [], [], [[], []]
+        for i, name in enumerate(names):
+            m, lo, hi = rows[name].get(n, (math.nan, math.nan, math.nan))
+            xs.append(i + (j - (len(leds) - 1) / 2) * width)
+            ms.append(m if math.isfinite(m) else 0.0)
+            errs[0].append(max(m - lo, 0.0) if math.isfinite(lo) and math.isfinite(m) else 0.0)
+            errs[1].append(max(hi - m, 0.0) if math.isfinite(hi) and math.isfinite(m) else 0.0)
+        ax.bar(xs, ms, width, yerr=errs, capsize=2, color=N_COLORS.get(n), alpha=0.8, label=f"ours N={n}")
+        for i, name in enumerate(names):
+            if name in paper and j < len(paper[name]):
+                ax.plot(xs[i], paper[name][j], "k*", markersize=6,
+                        label="paper (printed)" if (i, j) == (0, 0) else None)
+    ax.set_xticks(range(len(names)), names)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title, fontsize=10)
+    ax.set_yscale("symlog", linthresh=1e-3)
+    ax.grid(True, axis="y", alpha=0.3)
+    ax.legend(fontsize=7)
+    if note:
+        fig.text(0.01, 0.005, note, fontsize=6, color="dimgray", ha="left", va="bottom")
+    fig.tight_layout(rect=(0, 0.03 if note else 0, 1, 1))
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(p)
+    plt.close(fig)
+    return p
