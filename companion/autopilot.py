@@ -26,11 +26,13 @@ from companion.vehicle import Flavor, VehicleState
 
 log = logging.getLogger(__name__)
 
-# Position + velocity used; acceleration, yaw and yaw rate ignored (MAVLink POSITION_TARGET_TYPEMASK).
-TYPE_MASK_POS_VEL = (
-    mavlink2.POSITION_TARGET_TYPEMASK_AX_IGNORE | mavlink2.POSITION_TARGET_TYPEMASK_AY_IGNORE
-    | mavlink2.POSITION_TARGET_TYPEMASK_AZ_IGNORE | mavlink2.POSITION_TARGET_TYPEMASK_YAW_IGNORE
-    | mavlink2.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE)
+# MAVLink POSITION_TARGET_TYPEMASK: position + velocity (+ acceleration feed-forward when
+# given); yaw and yaw rate ignored.
+TYPE_MASK_POS_VEL_ACC = (mavlink2.POSITION_TARGET_TYPEMASK_YAW_IGNORE
+                         | mavlink2.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE)
+TYPE_MASK_POS_VEL = (TYPE_MASK_POS_VEL_ACC | mavlink2.POSITION_TARGET_TYPEMASK_AX_IGNORE
+                     | mavlink2.POSITION_TARGET_TYPEMASK_AY_IGNORE
+                     | mavlink2.POSITION_TARGET_TYPEMASK_AZ_IGNORE)
 
 
 def _result_name(r: int) -> str:
@@ -154,18 +156,21 @@ class Autopilot:
             await self.command(mavlink2.MAV_CMD_NAV_RETURN_TO_LAUNCH)
 
     # --- setpoints -------------------------------------------------------------------
-    def send_setpoint(self, pos_enu_m: Any, vel_enu_m_s: Any) -> None:
-        """SET_POSITION_TARGET_LOCAL_NED with position and velocity feed-forward (ENU in)."""
+    def send_setpoint(self, pos_enu_m: Any, vel_enu_m_s: Any, acc_enu_m_s2: Any = None) -> None:
+        """SET_POSITION_TARGET_LOCAL_NED: position, velocity and (optional) acceleration
+        feed-forward, ENU in, NED on the wire."""
         n = enu_to_ned(pos_enu_m)
         v = enu_to_ned(vel_enu_m_s)
-        if not (np.all(np.isfinite(n)) and np.all(np.isfinite(v))):
-            log.error("non-finite setpoint %s %s not sent", n, v)
+        a = enu_to_ned(acc_enu_m_s2) if acc_enu_m_s2 is not None else np.zeros(3)
+        if not (np.all(np.isfinite(n)) and np.all(np.isfinite(v)) and np.all(np.isfinite(a))):
+            log.error("non-finite setpoint %s %s %s not sent", n, v, a)
             return
+        mask = TYPE_MASK_POS_VEL if acc_enu_m_s2 is None else TYPE_MASK_POS_VEL_ACC
         self.link.send(self.mav.set_position_target_local_ned_encode(
             self._boot_ms(), self.state.target_system, self.state.target_component,
-            mavlink2.MAV_FRAME_LOCAL_NED, TYPE_MASK_POS_VEL,
+            mavlink2.MAV_FRAME_LOCAL_NED, mask,
             float(n[0]), float(n[1]), float(n[2]), float(v[0]), float(v[1]), float(v[2]),
-            0.0, 0.0, 0.0, 0.0, 0.0))
+            float(a[0]), float(a[1]), float(a[2]), 0.0, 0.0))
         self.setpoints_sent += 1
 
 

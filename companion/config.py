@@ -37,7 +37,7 @@ class LinkConfig:
     reconnect_backoff_max_s: float = 8.0
     command_timeout_s: float = 1.5  # per COMMAND_LONG attempt
     command_retries: int = 3
-    telemetry_rate_hz: float = 20.0  # LOCAL_POSITION_NED / ATTITUDE rate requested
+    telemetry_rate_hz: float = 20.0  # LOCAL_POSITION_NED rate requested
     status_rate_hz: float = 2.0  # SYS_STATUS / BATTERY_STATUS / EXTENDED_SYS_STATE rate
     signing_key_file: str = ""  # MAVLink 2 signing key: 64 hex chars, 32 raw bytes or a passphrase
     signing_link_id: int = 0
@@ -80,7 +80,9 @@ class MissionConfig:
     land_at_end: bool = True  # land at home after the last slot
     setpoint_rate_hz: float = 20.0  # setpoint stream rate (>= 10)
     prestream_s: float = 1.5  # stream setpoints this long before asking for OFFBOARD/GUIDED
-    slot_budget_ms: float = 300.0  # allocator budget per slot; overrun -> greedy for the slot
+    slot_budget_ms: float = 300.0  # allocator budget per slot (mission ms); overrun -> greedy
+    planner_horizon_slots: int = 20  # receding-horizon length of each solve (0 = whole mission)
+    tracking_margin: float = 0.8  # planner uses this fraction of V_max and a_max (tracking headroom)
     low_battery_pct: float = 20.0  # remaining capacity that triggers return-home
     home_tolerance_m: float = 1.0  # "back home" means within this of the launch point
     takeoff_timeout_s: float = 60.0
@@ -96,6 +98,11 @@ class MissionConfig:
             raise _err(s, "n_slots", "must be 0 (profile default) or >= 2", self.n_slots)
         if not self.policy:
             raise _err(s, "policy", "must not be empty", self.policy)
+        if self.planner_horizon_slots < 0 or self.planner_horizon_slots == 1:
+            raise _err(s, "planner_horizon_slots", "must be 0 (whole mission) or >= 2",
+                       self.planner_horizon_slots)
+        if not 0.1 <= self.tracking_margin <= 1.0:
+            raise _err(s, "tracking_margin", "must be in [0.1, 1]", self.tracking_margin)
         if not 10.0 <= self.setpoint_rate_hz <= 200.0:
             raise _err(s, "setpoint_rate_hz", "must be in [10, 200]", self.setpoint_rate_hz)
         for k in ("prestream_s", "slot_budget_ms", "home_tolerance_m", "takeoff_timeout_s"):

@@ -42,7 +42,14 @@ from companion.errors import CommandError, CompanionError, LinkError, LinkTimeou
 from companion.leds import LedCommand, LedDriver, SimulationLedDriver
 from companion.link import MavlinkLink, load_signing_key
 from companion.records import Journal
-from companion.setpoints import HoldTarget, RampTarget, SetpointStream, TrajectoryTarget
+from companion.setpoints import (
+    BrakeTarget,
+    FollowVehicleTarget,
+    HoldTarget,
+    RampTarget,
+    SetpointStream,
+    TrajectoryTarget,
+)
 from companion.tlog import TlogWriter
 from companion.users import SlotChannel, observation
 from companion.vehicle import FlavorName, VehicleState
@@ -131,6 +138,7 @@ class Companion:
         self._alloc_exec = ThreadPoolExecutor(1, thread_name_prefix="allocator")
         self._plan_exec = ThreadPoolExecutor(1, thread_name_prefix="planner")
         self._alloc_busy = False
+        self._plan_busy = False
         self._prev_vel = np.zeros(3)
         self.slot_index = -1
         self.state: VehicleState | None = None
@@ -392,18 +400,24 @@ class Companion:
         ch: SlotChannel = self.users.channel(slot, pos)
         obs = observation(ch, pos, vel, slots_left)
         alloc, decision_ms, fallback = await self._decide(obs)
-        # Plan from the current reference when the vehicle tracks it, else from telemetry.
-        start_pos, start_vel = pos, vel
-        if self.stream.target is not None:
-            ref_p, ref_v = self.stream.target.at(t_slot)
-            if np.linalg.norm(ref_p - pos) < 2.0:
-                start_pos, start_vel = ref_p, ref_v
-        traj, planner_ms, plan_status = await self._plan(start_pos, start_vel, slots_left,
-                                                         alloc.velocity_wish_m_s)
-        if traj is not None:
-            self.stream.target = TrajectoryTarget(traj, t_slot)
-        else:
-            self.stream.target = HoldTarget(start_pos)
+        # Plan the next slots now, from where the current reference will be at the next slot
+        # boundary, and switch to the new plan exactly there: the reference stays continuous
+        # in position and velocity however long the solve takes (within one slot).
+        t_next = t_slot + self.slot_s
+        traj, planner_ms, plan_status = None, float("nan"), "not_needed"
+        if slots_left > 1:
+            if self.stream.target is not None and np.linalg.norm(self.stream.target.at(t_slot)[0] - pos) < 2.0:
+                start_pos, start_vel = self.stream.target.at(t_next)
+            else:  # not tracking the reference (after a pause or a fault): start from telemetry
+                self.stream.target = BrakeTarget(pos, vel, 0.8 * self.params.flight.a_max_m_s2, t_slot)
+                start_pos, start_vel = self.stream.target.at(t_next)
+            traj, planner_ms, plan_status = await self._plan(start_pos, start_vel, slots_left - 1,
+                                                             alloc.velocity_wish_m_s, deadline_s=t_next)
+            if traj is not None:
+                self.stream.schedule(TrajectoryTarget(traj, t_next), t_next)
+            elif self.stream.target is not None:
+                p_n, v_n = self.stream.target.at(t_next)
+                self.stream.schedule(BrakeTarget(p_n, v_n, 0.8 * self.params.flight.a_max_m_s2, t_next), t_next)
         cmd = LedCommand(np.asarray(alloc.led_mask, bool), float(alloc.i_dc_a),
                          np.asarray(alloc.precoder_a, float))
         try:
@@ -488,26 +502,38 @@ class Companion:
         self.decision_ms.append(decision_ms)
         return alloc, decision_ms, reason
 
-    async def _plan(self, pos: np.ndarray, vel: np.ndarray, slots_left: int,
-                    wish: Any) -> tuple[Any, float, str]:
+    async def _plan(self, pos: np.ndarray, vel: np.ndarray, slots_left: int, wish: Any,
+                    deadline_s: float) -> tuple[Any, float, str]:
+        """Planner in its worker thread, bounded by ``deadline_s`` (mission time). A solve
+        still running from an earlier slot makes this slot a failure ("busy"): never queue."""
         loop = asyncio.get_running_loop()
         t0 = time.perf_counter()
-        budget_wall_s = self.clock.wall(0.8 * self.slot_s)
-        try:
-            traj = await asyncio.wait_for(asyncio.shield(loop.run_in_executor(
-                self._plan_exec, lambda: self.planner.plan(pos, vel, self.home_m, slots_left,
-                                                           wish_vel_m_s=np.asarray(wish, float)))),
-                budget_wall_s)
-            status = str(getattr(traj, "status", "ok"))
-            if not np.all(np.isfinite(np.asarray(traj.pos_m))):
-                raise ValueError("trajectory with non-finite positions")
-        except TimeoutError:
-            traj, status = None, "timeout"
-        except Exception as exc:  # PlannerError or any bug: hold for this slot
-            traj, status = None, f"error: {type(exc).__name__}: {exc}"[:200]
+        traj: Any = None
+        if self._plan_busy:
+            status = "busy"
+        else:
+            self._plan_busy = True
+            fut = loop.run_in_executor(self._plan_exec, lambda: self.planner.plan(
+                pos, vel, self.home_m, slots_left, wish_vel_m_s=np.asarray(wish, float)))
+
+            def _done(_f: Any) -> None:
+                self._plan_busy = False
+
+            fut.add_done_callback(_done)
+            try:
+                traj = await asyncio.wait_for(asyncio.shield(fut),
+                                              max(0.0, self.clock.wall(deadline_s - self.clock.now())))
+                status = str(getattr(traj, "status", "ok"))
+                if not np.all(np.isfinite(np.asarray(traj.pos_m))):
+                    traj, status = None, "error: trajectory with non-finite positions"
+            except TimeoutError:
+                traj, status = None, "timeout"
+            except Exception as exc:  # PlannerError or any bug: hold for this slot
+                traj, status = None, f"error: {type(exc).__name__}: {exc}"[:200]
         ms = (time.perf_counter() - t0) * 1000.0
-        self.planner_ms.append(ms)
-        if traj is None:
+        if traj is not None:
+            self.planner_ms.append(ms)
+        else:
             self._event("planner_failure", failsafe=True, status=status)
         return traj, ms, status
 
@@ -559,7 +585,7 @@ class Companion:
             self._set_phase(Phase.RETURNING)
             await ap.return_to_launch()
         else:
-            result.mission_complete = result.slots == self.n_slots and not self.failsafe_counts.get("pilot_takeover")
+            result.mission_complete = result.slots == self.n_slots
             if not self.cfg.mission.land_at_end:
                 self.stream.start(HoldTarget(self.home_m))
                 self._event("mission_complete_holding")
@@ -606,6 +632,7 @@ class Companion:
                 self._event("link_restored", mode=st.mode_name, in_our_mode=st.in_our_mode)
                 if self.phase in active and not st.in_our_mode and not self._paused:
                     self._paused = True
+                    self._stand_by()
                     self._event("mode_lost_during_link_loss", failsafe=True, mode=st.mode_name)
                 elif self.phase in active and not self._paused:
                     self._resume()
@@ -614,7 +641,7 @@ class Companion:
             if self.phase in active and not self._expect_mode_change:
                 if not st.in_our_mode and not self._paused:
                     self._paused = True
-                    self.stream.pause()
+                    self._stand_by()
                     self._event("pilot_takeover", failsafe=True, mode=st.mode_name)
                     self._alarm.set()
                 elif st.in_our_mode and self._paused:
@@ -625,6 +652,16 @@ class Companion:
                 self._low_battery = True
                 self._event("low_battery", failsafe=True, battery_pct=st.battery_pct)
                 self._alarm.set()
+
+    def _stand_by(self) -> None:
+        """Not in our mode: no commands. On PX4 only a keep-alive at the vehicle's own
+        position streams (ignored outside OFFBOARD), so the pilot can switch back."""
+        st = self.state
+        assert st is not None
+        if st.flavor is not None and st.flavor.name is FlavorName.PX4:
+            self.stream.start(FollowVehicleTarget(st))
+        else:
+            self.stream.pause()
 
     def _resume(self) -> None:
         st = self.state

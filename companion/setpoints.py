@@ -23,7 +23,8 @@ log = logging.getLogger(__name__)
 
 
 class Target(Protocol):
-    """Something that gives (pos_m [3], vel_m_s [3]) ENU at mission time ``t_s``."""
+    """Something that gives (pos_m [3], vel_m_s [3]) ENU at mission time ``t_s``; a target
+    may also offer ``acc_at(t_s) -> acc_m_s2 [3]`` (acceleration feed-forward)."""
 
     def at(self, t_s: float) -> tuple[np.ndarray, np.ndarray]: ...
 
@@ -36,6 +37,43 @@ class HoldTarget:
 
     def at(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
         return self.pos_m, np.zeros(3)
+
+
+class FollowVehicleTarget:
+    """The vehicle's own current position (velocity 0): a keep-alive that cannot move it.
+
+    PX4 only accepts a switch into OFFBOARD while setpoints stream; while the pilot flies
+    in another mode (which ignores setpoints) this lets the pilot hand control back, and
+    the vehicle then holds where the pilot left it."""
+
+    def __init__(self, state: Any) -> None:
+        self.state = state
+
+    def at(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
+        return np.asarray(self.state.pos_m, dtype=float).copy(), np.zeros(3)
+
+
+class BrakeTarget:
+    """Stop as soon as possible without exceeding ``decel_m_s2``, then hold (the "hold"
+    of a planner failure: a position hold at speed would ask for an infinite deceleration)."""
+
+    def __init__(self, pos_m: Any, vel_m_s: Any, decel_m_s2: float, t0_s: float) -> None:
+        self.p0 = np.asarray(pos_m, dtype=float).copy()
+        v = np.asarray(vel_m_s, dtype=float)
+        self.speed = float(np.linalg.norm(v))
+        self.dir = v / self.speed if self.speed > 0 else np.zeros(3)
+        self.decel = float(decel_m_s2)
+        self.t0 = t0_s
+        self.t_stop = self.speed / self.decel if self.decel > 0 else 0.0
+
+    def at(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
+        t = min(max(0.0, t_s - self.t0), self.t_stop)
+        s = self.speed * t - 0.5 * self.decel * t * t
+        return self.p0 + self.dir * s, self.dir * (self.speed - self.decel * t)
+
+    def acc_at(self, t_s: float) -> np.ndarray:
+        t = t_s - self.t0
+        return -self.dir * self.decel if 0 <= t < self.t_stop else np.zeros(3)
 
 
 class RampTarget:
@@ -75,6 +113,12 @@ class TrajectoryTarget:
             vel = np.zeros(3)  # the plan is over: hold its end point
         return np.asarray(pos, dtype=float), np.asarray(vel, dtype=float)
 
+    def acc_at(self, t_s: float) -> np.ndarray:
+        t = t_s - self.t0
+        if t < 0 or t >= self.t_end:
+            return np.zeros(3)
+        return np.asarray(self.trajectory.sample(t)[2], dtype=float)
+
 
 class SetpointStream:
     """Streams ``target`` to the autopilot at ``rate_hz`` (mission time) while ``running``."""
@@ -83,12 +127,29 @@ class SetpointStream:
         self.autopilot = autopilot
         self.clock = clock
         self.period_s = 1.0 / rate_hz
-        self.target: Target | None = None
+        self._target: Target | None = None
         self.running = False
         self.intervals_wall_s: deque[float] = deque(maxlen=100_000)
         self._last_send_wall: float | None = None
         self.sent = 0
         self.last_setpoint: tuple[np.ndarray, np.ndarray] | None = None
+        self._pending: tuple[float, Target] | None = None
+
+    @property
+    def target(self) -> Target | None:
+        return self._target
+
+    @target.setter
+    def target(self, t: Target | None) -> None:
+        self._pending = None
+        self._target = t
+
+    def schedule(self, target: Target, t_switch_s: float) -> None:
+        """Switch to ``target`` at mission time ``t_switch_s`` (at once if that has passed)."""
+        if self.clock.now() >= t_switch_s:
+            self.target = target
+        else:
+            self._pending = (t_switch_s, target)
 
     def start(self, target: Target | None = None) -> None:
         if target is not None:
@@ -103,10 +164,14 @@ class SetpointStream:
 
     def send_now(self) -> None:
         """Send one setpoint for the current target at the current mission time."""
-        if self.target is None:
+        t = self.clock.now()
+        if self._pending is not None and t >= self._pending[0]:
+            self._target, self._pending = self._pending[1], None
+        if self._target is None:
             return
-        pos, vel = self.target.at(self.clock.now())
-        self.autopilot.send_setpoint(pos, vel)
+        pos, vel = self._target.at(t)
+        acc_fn = getattr(self._target, "acc_at", None)
+        self.autopilot.send_setpoint(pos, vel, acc_fn(t) if acc_fn is not None else None)
         self.last_setpoint = (pos, vel)
         self.sent += 1
         now = time.perf_counter()
@@ -118,7 +183,7 @@ class SetpointStream:
         """Forever: tick on absolute mission times; skip ticks that were missed."""
         next_t = self.clock.now()
         while True:
-            if self.running and self.target is not None:
+            if self.running and (self._target is not None or self._pending is not None):
                 try:
                     self.send_now()
                 except Exception:  # a bad target must not stop the stream

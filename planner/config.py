@@ -31,9 +31,10 @@ class PlannerConfig:
     home_m: tuple[float, float, float] = (0.0, 0.0, 15.0)  # default home for plan()
     horizon_slots: int = 60  # H: slots in one solve (receding when slots_left > H)
     stop_at_home: bool = True  # v(L) = 0 at home (and in the reachability rule)
-    w_vel: float = 1.0  # tracking of wished slot-mean velocities, per (V_max)^2
+    w_vel: float = 1.0  # tracking of the wished slot-mean velocity of slot 0, per (V_max)^2
+    w_tail: float = 0.05  # relative weight of the wish (held) on later slots; see docs
     w_pos: float = 1.0  # tracking of wished positions, per (V_max tau)^2
-    w_energy: float = 0.05  # propulsion energy, per (hover power x tau)
+    w_energy: float = 0.01  # propulsion energy, per (hover power x tau)
     w_jerk: float = 0.01  # change of acceleration between slots, per (a_max)^2
     w_fastest: float = 1.0  # fastest return: distance to home, per (V_max tau)^2
     energy_eps_m_s: float = 0.1  # smoothing speed of the V^3 term (see planner.energy)
@@ -58,7 +59,7 @@ class PlannerConfig:
                      "check_tol"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"PlannerConfig.{name} must be > 0, got {getattr(self, name)!r}")
-        for name in ("box_margin_m", "w_vel", "w_pos", "w_energy", "w_jerk", "w_fastest"):
+        for name in ("box_margin_m", "w_vel", "w_tail", "w_pos", "w_energy", "w_jerk", "w_fastest"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"PlannerConfig.{name} must be >= 0, got {getattr(self, name)!r}")
         for name in ("horizon_slots", "max_iter"):

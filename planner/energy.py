@@ -6,8 +6,9 @@ exact form):
     P(V) = P0 (1 + 3 V^2/U_tip^2) + Pi (sqrt(1 + V^4/(4 v0^4)) - V^2/(2 v0^2))^(1/2)
            + c3 V^3,    c3 = 0.5 d0 rho s A.
 
-The first two terms are analytic functions of V^2 = vx^2 + vy^2 (the inner square root
-argument is always positive), hence smooth in the velocity vector, also at V = 0. Only
+The first two terms are analytic functions of V^2 = vx^2 + vy^2 (the induced term is
+evaluated as Pi / sqrt(sqrt(1 + x^2) + x), x = V^2/(2 v0^2), the same value without
+cancellation), hence smooth in the velocity vector, also at V = 0. Only
 c3 V^3 = c3 |v_h|^3 is not twice differentiable at 0 (and sqrt(vx^2 + vy^2) has no
 derivative there at all). It is replaced by
 
@@ -43,7 +44,11 @@ def smooth_power_w(v2: Any, rotor: RotorParams, eps_m_s: float, sqrt: Any = np.s
     """
     p0, pi, u_tip, v0, c3 = _coeffs(rotor)
     blade = p0 * (1.0 + 3.0 * v2 / u_tip**2)
-    induced = pi * sqrt(sqrt(1.0 + v2 * v2 / (4.0 * v0**4)) - v2 / (2.0 * v0**2))
+    # sqrt(1 + x^2) - x = 1 / (sqrt(1 + x^2) + x), x = V^2 / (2 v0^2): the same value
+    # without the cancellation that turns the difference into 0 (and the gradient into
+    # NaN) at large speeds, which an iterate of the solver may visit.
+    x = v2 / (2.0 * v0**2)
+    induced = pi / sqrt(sqrt(1.0 + x * x) + x)
     e2 = eps_m_s * eps_m_s
     parasite = c3 * ((v2 + e2) * sqrt(v2 + e2) - e2 * eps_m_s)
     return blade + induced + parasite

@@ -75,6 +75,7 @@ class Planner:
     def __init__(self, config: PlannerConfig):
         self.config = config
         self.problem = Problem(config, config.horizon_slots)
+        self._fallback: Problem | None = None
         self._warm: _Warm | None = None
 
     def reset(self) -> None:
@@ -90,8 +91,8 @@ class Planner:
         pos_m [3] m, vel_m_s [3] m/s: the vehicle now (ENU). home_m [3] m (default
         config.home_m). slots_left: slots until the mission ends (home must be reached by
         then). wish_vel_m_s [n, 3] | [3] m/s: wished slot-mean velocities, row i for slot i,
-        no wish for slots >= n; a single [3] wish is for the current slot only (the allocator's
-        per-slot decision); norms are clamped to V_max. wish_pos_m [n, 3] | [3] m: wished
+        the last row held for later slots; slot 0 is tracked with weight w_vel, later slots
+        with w_vel * w_tail (the allocator decides slot by slot); norms clamped to V_max. wish_pos_m [n, 3] | [3] m: wished
         positions, row i for node i+1; a single [3] wish is a goal for every node; clamped into
         the box with margin. Both may be given. acc_m_s2 [3]: optional current acceleration;
         penalises a jerk at the start.
@@ -136,6 +137,12 @@ class Planner:
             log.info("home unreachable in %d slots from %s: fastest return", slots, q0.tolist())
             return self._solve(FASTEST, q0, v0, home, slots, None, None, a_prev, 0.0,
                                "home_unreachable")
+        if slots == 1:
+            one = self._one_slot(q0, v0, home)
+            if one is not None:
+                return one
+            return self._solve(FASTEST, q0, v0, home, slots, None, None, a_prev, 0.0,
+                               "home_unreachable")
         sure = surely_reachable(q0, v0, home, slots, cfg)
         try:
             return self._solve(NORMAL, q0, v0, home, slots, wv, wq, a_prev, 0.0, None)
@@ -148,6 +155,28 @@ class Planner:
             return self._solve(FASTEST, q0, v0, home, slots, None, None, a_prev, total_ms, reason)
 
     # ------------------------------------------------------------------ internals
+    def _one_slot(self, q0: np.ndarray, v0: np.ndarray, home: np.ndarray) -> Trajectory | None:
+        """The last slot has a unique candidate (q(1) = home fixes a(0)); None if not flyable.
+
+        With stop_at_home the candidate needs q0 + tau v0 / 2 = home (to check_tol, the C4
+        tolerance: the state a previous plan left); solving it as an NLP would give IPOPT 6
+        equations for 3 unknowns.
+        """
+        cfg = self.config
+        tau = cfg.slot_s
+        v1 = np.zeros(3) if cfg.stop_at_home else 2.0 * (home - q0) / tau - v0
+        if np.abs(q0 + 0.5 * tau * (v0 + v1) - home).max() > cfg.check_tol:
+            return None
+        if np.linalg.norm(v1 - v0) > cfg.a_max_m_s2 * tau + cfg.check_tol or \
+                np.linalg.norm(v1) > cfg.v_max_m_s + cfg.check_tol:
+            return None
+        self._warm = None
+        q = np.vstack([q0, home])
+        v = np.vstack([v0, v1])
+        return Trajectory(t_s=np.array([0.0, tau]), pos_m=q, vel_m_s=v,
+                          acc_m_s2=(v1 - v0)[None, :] / tau, status="Solve_Succeeded",
+                          solver="closed_form", reaches_home=True)
+
     def _bounds(self, mode: str, q0: np.ndarray, v0: np.ndarray, home: np.ndarray, slots: int,
                 wv: np.ndarray | None, wq: np.ndarray | None, a_prev: np.ndarray | None
                 ) -> dict[str, np.ndarray]:
@@ -167,11 +196,14 @@ class Planner:
         lbx[vi[0]] = ubx[vi[0]] = v0
         lbx[qi[1:M + 1]] = lo
         ubx[qi[1:M + 1]] = hi
-        # Idle tail after node M: a(M) = 0 and no change of acceleration after it, so the
-        # tail coasts at v(M) (at rest at home when stopping). Only a(M) is fixed: fixing
-        # the later a(l) too would duplicate the gap-closing rows (degenerate Jacobian).
+        # Idle tail after node M (fewer slots left than H): every tail variable is fixed
+        # (at home, at rest) and the gap-closing rows of slots M..H-1 are switched off, so
+        # node M is free of the tail. (In the stopping modes the fixed tail also satisfies
+        # those rows, which is what fatrop, whose gap rows are always equalities, needs.)
         lbx[ai[M]] = ubx[ai[M]] = 0.0
         lbx[dai[M:]] = ubx[dai[M:]] = 0.0
+        for idx, val in ((qi[M + 1:], home), (vi[M + 1:], 0.0), (ai[M + 1:], 0.0)):
+            lbx[idx] = ubx[idx] = val
         if mode == NORMAL and not receding:
             lbx[qi[M]] = ubx[qi[M]] = home  # C: q(L) = home, exactly
             if cfg.stop_at_home:
@@ -182,9 +214,9 @@ class Planner:
         ubg = np.full(lay.ng, INF)
         G = NGS * H
         gs = lbg[:G].reshape(H, NGS), ubg[:G].reshape(H, NGS)
-        gs[0][:, :NXS] = 0.0  # gap-closing (C4 and its velocity/acceleration rows)
-        gs[1][:, :NXS] = 0.0
-        gs[1][1:M, 9] = v2  # C7 at nodes 1..M-1 (node 0 is the current state)
+        gs[0][:M, :NXS] = 0.0  # gap-closing (C4 and its velocity/acceleration rows)
+        gs[1][:M, :NXS] = 0.0
+        gs[1][1:M + 1, 9] = v2  # C7 at nodes 1..M (node 0 is the current state; node H below)
         gs[1][:M, 10] = a2  # C6 on slots 0..M-1
         gs[0][1:M, 11:14] = lo  # C5 between nodes (control points of slots 1..M-1)
         gs[1][1:M, 11:14] = hi
@@ -209,11 +241,16 @@ class Planner:
         if a_prev is not None:
             p[4:7] = a_prev
             p[7] = cfg.w_jerk
-        if mode == NORMAL and wv is not None:
+        if mode == NORMAL:
+            # Slot 0 tracks the wish with w_vel, later slots with w_vel * w_tail (the last
+            # wish row held). Without a velocity wish every slot is pulled towards rest with
+            # the tail weight. The tail term keeps the problem convex in the velocities where
+            # Zeng's power decreases with speed (see docs/planner.md, "Objective").
             blk = p[lay.p_vel: lay.p_vel + 4 * H].reshape(H, 4)
-            n = min(wv.shape[0], M)
-            blk[:n, 0] = cfg.w_vel
-            blk[:n, 1:] = wv[:n]
+            blk[:M, 0] = cfg.w_vel * cfg.w_tail
+            if wv is not None:
+                blk[0, 0] = cfg.w_vel
+                blk[:M, 1:] = wv[np.minimum(np.arange(M), wv.shape[0] - 1)]
         blk = p[lay.p_pos: lay.p_pos + 4 * (H + 1)].reshape(H + 1, 4)
         if mode == NORMAL and wq is not None:
             rows = _rows(wq, M) if wq.shape[0] == 1 else wq[:M]
@@ -273,6 +310,12 @@ class Planner:
         cfg, prob = self.config, self.problem
         b = self._bounds(mode, q0, v0, home, slots, wv, wq, a_prev)
         M = int(b["M"])
+        if prob.solver_name != "ipopt" and M < prob.H and not (
+                mode == NORMAL and cfg.stop_at_home):
+            # a free last node with an idle tail: fatrop's gap rows cannot be switched off
+            if self._fallback is None:
+                self._fallback = Problem(cfg, cfg.horizon_slots, "ipopt")
+            prob = self._fallback
         warm = self._shifted_warm(slots)
         args: dict[str, Any] = {k: b[k] for k in ("lbx", "ubx", "lbg", "ubg", "p")}
         if warm is not None:
@@ -294,6 +337,20 @@ class Planner:
         solve_ms = prior_ms + 1e3 * float(stats.get("t_wall_total", 0.0))
         stats["solve_ms"] = solve_ms
         stats["mode"] = mode
+        stats["solver"] = prob.solver_name
+        if not stats.get("success", False) and prob.solver_name != "ipopt":
+            # fatrop gives up on some instances IPOPT solves: retry those with IPOPT (cold),
+            # so that the structure-exploiting solver never costs a plan.
+            log.debug("%s failed (%s); retrying with ipopt", prob.solver_name, status)
+            if self._fallback is None:
+                self._fallback = Problem(cfg, cfg.horizon_slots, "ipopt")
+            args_ip = {k: args[k] for k in ("lbx", "ubx", "lbg", "ubg", "p", "x0")}
+            fb = self._fallback.solver(False)
+            sol = fb(**args_ip)
+            stats = dict(fb.stats())
+            status = str(stats.get("return_status", "unknown"))
+            solve_ms += 1e3 * float(stats.get("t_wall_total", 0.0))
+            stats.update(solve_ms=solve_ms, mode=mode, fallback="ipopt", solver="ipopt")
         if not stats.get("success", False):
             self._warm = None
             raise PlannerError(status, stats)
@@ -328,7 +385,8 @@ class Planner:
             t_s=tau * np.arange(M + 1, dtype=float), pos_m=q, vel_m_s=v, acc_m_s2=acc,
             fastest_return=mode == FASTEST, status=status if reason is None else f"fastest_return:{reason}",
             solve_ms=solve_ms, iterations=int(stats.get("iter_count", 0)),
-            solver=self.problem.solver_name, reaches_home=reaches, stats=stats,
+            solver=str(stats.get("solver", self.problem.solver_name)), reaches_home=reaches,
+            stats=stats,
         )
 
     def _violations(self, q: np.ndarray, v: np.ndarray, acc: np.ndarray, home: np.ndarray,

@@ -179,12 +179,14 @@ def ipopt_options(cfg: PlannerConfig, warm: bool) -> dict[str, Any]:
     return o
 
 
+FATROP_WARM: dict[str, Any] = {"mu_init": 1e-3, "bound_push": 1e-4, "bound_frac": 1e-4}
+
+
 def fatrop_options(cfg: PlannerConfig, H: int, warm: bool) -> dict[str, Any]:
     """fatrop through nlpsol with the stage structure given explicitly (manual detection)."""
     fo: dict[str, Any] = {"print_level": 0, "tol": cfg.tol, "max_iter": cfg.max_iter}
-    if warm:
-        fo.update({"warm_start_init_point": True, "mu_init": 1e-6, "bound_push": 1e-9,
-                   "warm_start_mult_bound_push": 1e-9})
+    if warm:  # fatrop takes a primal initial guess only (no multipliers through nlpsol)
+        fo.update(FATROP_WARM)
     return {
         "print_time": False,
         "record_time": True,

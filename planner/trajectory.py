@@ -81,6 +81,11 @@ class Trajectory:
         pos = q0 + v0 * s + 0.5 * a * s * s + (s / tau) * r
         vel = v0 + a * s + r / tau
         acc = a.copy()
+        # exactly the node values at the nodes (no rounding from the polynomial)
+        at_start = s[:, 0] == 0.0
+        pos[at_start] = q0[at_start]
+        at_end = t == self.t_s[idx + 1]
+        pos[at_end] = q1[at_end]
         if scalar:
             return pos[0], vel[0], acc[0]
         return pos, vel, acc

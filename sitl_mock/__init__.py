@@ -7,21 +7,27 @@ Library use::
         ...
 
 Program: ``python -m sitl_mock --help`` or ``uav-vlc sitl --help`` (docs/sitl_mock.md).
+Names are imported lazily so that ``python -m sitl_mock`` and ``uav-vlc --help`` start fast.
 """
 
-from sitl_mock.autopilot import (
-    DEFAULT_HOME,
-    DEFAULT_LINKS,
-    Faults,
-    MockAutopilot,
-    MockConfig,
-    MockError,
-)
-from sitl_mock.modes import Behaviour, Flavor, Mode, px4_custom_mode
-from sitl_mock.parameters import ParamError
-from sitl_mock.transport import LinkError, MemoryLink
+from __future__ import annotations
 
-__all__ = [
-    "DEFAULT_HOME", "DEFAULT_LINKS", "Behaviour", "Faults", "Flavor", "LinkError", "MemoryLink",
-    "MockAutopilot", "MockConfig", "MockError", "Mode", "ParamError", "px4_custom_mode",
-]
+import importlib
+from typing import Any
+
+_EXPORTS = {
+    "DEFAULT_HOME": "sitl_mock.modes", "DEFAULT_LINKS": "sitl_mock.modes",
+    "Faults": "sitl_mock.autopilot", "MockAutopilot": "sitl_mock.autopilot",
+    "MockConfig": "sitl_mock.autopilot", "MockError": "sitl_mock.autopilot",
+    "Behaviour": "sitl_mock.modes", "Flavor": "sitl_mock.modes", "Mode": "sitl_mock.modes",
+    "px4_custom_mode": "sitl_mock.modes", "ParamError": "sitl_mock.parameters",
+    "LinkError": "sitl_mock.transport", "MemoryLink": "sitl_mock.transport",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str) -> Any:
+    if name in _EXPORTS:
+        return getattr(importlib.import_module(_EXPORTS[name]), name)
+    raise AttributeError(f"module 'sitl_mock' has no attribute {name!r}")

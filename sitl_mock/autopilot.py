@@ -28,6 +28,9 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from sitl_mock import transport
 from sitl_mock.modes import (
+    DEFAULT_HOME,
+    DEFAULT_LINKS,
+    HEALTH_NAMES,
     PX4_OFFBOARD_LOSS_ACTIONS,
     Behaviour,
     Flavor,
@@ -40,12 +43,10 @@ from sitl_mock.vehicle import Battery, PointMass, Target, VehicleLimits
 
 log = logging.getLogger(__name__)
 
-DEFAULT_LINKS: tuple[str, ...] = ("udpout://127.0.0.1:14540", "udpout://127.0.0.1:14550")
-DEFAULT_HOME: tuple[float, float, float] = (47.397742, 8.545594, 488.0)
 EARTH_RADIUS_M = 6378137.0
 SIGNING_EPOCH_S = 1420070400  # 2015-01-01, the MAVLink signing timestamp origin
 CLIENT_LOST_WALL_S = 3.0
-_MAX_SUBSTEPS_PER_TICK = 200
+_SUBSTEPS_PER_YIELD = 5  # at most 0.1 s of sim between two looks at the sockets
 
 # SYS_STATUS sensor bits
 S_GYRO = mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO
@@ -63,6 +64,7 @@ HEALTH_BITS: dict[str, int] = {
     "gyro": S_GYRO, "accel": S_ACCEL, "mag": S_MAG, "baro": S_BARO, "gps": S_GPS,
     "rc": S_RC, "battery": S_BATTERY, "prearm": S_PREARM, "ahrs": S_AHRS,
 }
+assert set(HEALTH_BITS) == set(HEALTH_NAMES)
 
 # MAV_RESULT
 ACCEPTED = mavlink.MAV_RESULT_ACCEPTED
@@ -303,7 +305,7 @@ class MockAutopilot:
         self._armed_t = 0.0
         self._landed_t: float | None = None
         self._setpoint: Setpoint | None = None
-        self._sp_times: deque[float] = deque(maxlen=64)
+        self._sp_times: deque[float] = deque()  # setpoint arrival times of the last ~1.5 s
         self._guided_stopped = False
         self._last_gcs_hb: float | None = None
         self._gcs_failsafe = False
@@ -419,10 +421,12 @@ class MockAutopilot:
                 wall0, sim0 = loop.time(), self._t
                 target = self._t
             n = 0
-            while self._t + dt <= target + 1e-9 and n < _MAX_SUBSTEPS_PER_TICK:
+            while self._t + dt <= target + 1e-9 and n < _SUBSTEPS_PER_YIELD:
                 self._tick(dt)
                 n += 1
-            if n >= _MAX_SUBSTEPS_PER_TICK:
+            if n >= _SUBSTEPS_PER_YIELD:
+                # behind: let queued datagrams in between bursts of physics so that their
+                # sim arrival times stay close to the truth, then continue catching up
                 await asyncio.sleep(0)
                 continue
             await asyncio.sleep(max(min_sleep, (self._t + dt - target) / speed))
@@ -474,7 +478,9 @@ class MockAutopilot:
             self._was_ready = True
             self.statustext(6, "EKF3 IMU0 is using GPS" if self.flavor is Flavor.ARDUPILOT
                             else "home set")
-            self._broadcast(self._msg_home())
+            self._broadcast(self._msg_home())  # both send HOME_POSITION once the origin is set
+            if self.flavor is Flavor.ARDUPILOT:
+                self._broadcast(self._msg_origin())
         if not self.armed:
             return
         v = self.vehicle
@@ -758,7 +764,7 @@ class MockAutopilot:
     def offboard_stream_ok(self) -> bool:
         """PX4 OFFBOARD entry rule: setpoints have streamed at > 2 Hz for the last second."""
         t = self._t
-        times = [s for s in self._sp_times if t - s <= 1.0]
+        times = [s for s in self._sp_times if t - s <= 1.0 + 1e-9]
         if len(times) < 3:
             return False
         # the stream must cover the whole second: first setpoint of the window >= 0.8 s ago
@@ -772,6 +778,8 @@ class MockAutopilot:
         v = self.vehicle
         if self.flavor is Flavor.PX4:
             if mode.name == "OFFBOARD" and not self.offboard_stream_ok():
+                recent = [round(self._t - s, 3) for s in self._sp_times if self._t - s <= 1.0]
+                log.info("OFFBOARD refused: %d setpoints in the last 1 s (ages %s)", len(recent), recent[:3])
                 return TEMP_REJECTED, "Switching to Offboard is currently not possible: no offboard signal"
             if mode.behaviour is Behaviour.TAKEOFF:
                 if not v.armed:
@@ -816,7 +824,7 @@ class MockAutopilot:
             peer.parser.buf_index = 0
             return
         sig = peer.parser.signing
-        rejected = sig.reject_count + sig.badsig_count
+        rejected = sig.reject_count  # each rejected frame once (bad signature or unsigned)
         if rejected != getattr(peer, "_rej", 0):
             self.counters["rx_rejected_signature"] += rejected - getattr(peer, "_rej", 0)
             peer._rej = rejected  # type: ignore[attr-defined]
@@ -1086,7 +1094,10 @@ class MockAutopilot:
             self._send(ls, self._msg_position_target(type_mask))
             return
         self._setpoint = sp
-        self._sp_times.append(self._t)
+        times = self._sp_times
+        times.append(self._t)
+        while times and self._t - times[0] > 1.5:
+            times.popleft()
 
     # ------------------------------------------------------------------ params, streams, signing
     def _handle_param_set(self, ls: _LinkState, msg: Any) -> None:

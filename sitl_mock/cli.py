@@ -84,7 +84,7 @@ def _command_id(text: str) -> int:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``uav-vlc sitl`` (see docs/sitl_mock.md)."""
-    from sitl_mock.autopilot import DEFAULT_HOME, DEFAULT_LINKS, HEALTH_BITS
+    from sitl_mock.modes import DEFAULT_HOME, DEFAULT_LINKS, HEALTH_NAMES
 
     parser.add_argument("--flavor", choices=("px4", "ardupilot"), default="px4", help="personality (default px4)")
     parser.add_argument("--mavlink", action="append", metavar="URL", default=None,
@@ -118,13 +118,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="answer this MAV_CMD with MAV_RESULT_DENIED (repeatable)")
     g.add_argument("--fault-packet-loss", type=float, default=0.0, metavar="P",
                    help="drop each packet with probability P in [0, 1)")
-    g.add_argument("--fault-health", action="append", default=[], choices=sorted(HEALTH_BITS), metavar="NAME",
-                   help=f"report a failed sensor ({', '.join(sorted(HEALTH_BITS))}), repeatable")
+    g.add_argument("--fault-health", action="append", default=[], choices=HEALTH_NAMES, metavar="NAME",
+                   help=f"report a failed sensor ({', '.join(HEALTH_NAMES)}), repeatable")
     g.add_argument("--wind", type=_wind, default=(0.0, 0.0, 0.0), metavar="N,E[,D]", help="constant wind m/s NED")
 
 
 def _build(args: argparse.Namespace) -> tuple[object, object]:
-    from sitl_mock.autopilot import DEFAULT_LINKS, Faults, MockConfig
+    from sitl_mock.autopilot import Faults, MockConfig
+    from sitl_mock.modes import DEFAULT_LINKS
     from sitl_mock.parameters import parse_param_assignment
 
     params = dict(parse_param_assignment(p) for p in args.param)

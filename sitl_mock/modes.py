@@ -13,6 +13,13 @@ from __future__ import annotations
 from dataclasses import dataclass
 from enum import Enum, StrEnum
 
+#: PX4 SITL instance 0: API link (MAVSDK's udpin://0.0.0.0:14540) and ground-station link.
+DEFAULT_LINKS: tuple[str, ...] = ("udpout://127.0.0.1:14540", "udpout://127.0.0.1:14550")
+#: PX4 SITL's default home (Zurich), degrees, degrees, metres AMSL.
+DEFAULT_HOME: tuple[float, float, float] = (47.397742, 8.545594, 488.0)
+#: sensor names accepted by the failed-health fault (SYS_STATUS bits in autopilot.HEALTH_BITS)
+HEALTH_NAMES: tuple[str, ...] = ("accel", "ahrs", "baro", "battery", "gps", "gyro", "mag", "prearm", "rc")
+
 
 class Flavor(StrEnum):
     """Which autopilot the mock impersonates."""

@@ -39,7 +39,7 @@ class VehicleLimits:
     pos_gain_1_s: float = 1.0
     vel_gain_1_s: float = 3.0
     vel_int_gain_1_s2: float = 1.0
-    drag_1_s: float = 0.3  # wind coupling: a_drag = drag * (wind - v)
+    drag_1_s: float = 0.3  # wind coupling: disturbance acceleration = drag * wind
 
     def __post_init__(self) -> None:
         for name in ("max_speed_xy_m_s", "max_climb_m_s", "max_descent_m_s", "max_accel_xy_m_s2",
@@ -177,7 +177,9 @@ class PointMass:
             a_cmd = [lim.vel_gain_1_s * (v_des[i] - self.vel_m_s[i]) for i in range(3)]
             if not self.on_ground:
                 for i in range(3):
-                    self._vel_int[i] += lim.vel_int_gain_1_s2 * (v_des[i] - self.vel_m_s[i]) * dt_s
+                    err = v_des[i] - self.vel_m_s[i]
+                    if abs(err) < 0.5:  # conditional integration: no wind-up while accelerating
+                        self._vel_int[i] += lim.vel_int_gain_1_s2 * err * dt_s
                     self._vel_int[i] = max(-3.0, min(3.0, self._vel_int[i]))
                     a_cmd[i] += self._vel_int[i]
             if target.acc_m_s2 is not None:
@@ -200,8 +202,10 @@ class PointMass:
                 return
             self.on_ground = False
 
-        # wind couples through drag on the air-relative velocity
-        acc = [a_cmd[i] + lim.drag_1_s * (wind_ned_m_s[i] - self.vel_m_s[i]) for i in range(3)]
+        # wind pushes through drag on the air-relative velocity; the controller's own drag
+        # feed-forward cancels the part due to the vehicle's velocity, so what is left is a
+        # disturbance drag * wind that the velocity integrator has to learn
+        acc = [a_cmd[i] + lim.drag_1_s * wind_ned_m_s[i] for i in range(3)]
         for i in range(3):
             self.vel_m_s[i] += acc[i] * dt_s
             self.pos_m[i] += self.vel_m_s[i] * dt_s

@@ -7,9 +7,9 @@ layout and the users' mobility (:func:`sample_task`); the CSI noise is drawn per
 Slot ``l`` (``slots_left = L - l``):
 
 1. The agent observes the imperfect CSI ``h_hat(l)`` at the UAV position ``q(l)`` with
-   the users at ``task.user_positions_at(l)``, its velocity ``v(l-1)`` and the time to go
-   (:func:`encode_observation`: log-scaled CSI, position, velocity, time to go, return
-   slack).
+   the users at ``task.user_positions_at(l)`` (their reported positions too), its node
+   velocity and the time to go (:func:`encode_observation`: log-scaled CSI, relative user
+   positions, position, velocity, time to go, return slack).
 2. It acts with a vector in ``[-1, 1]^D`` (:func:`decode_action`): LED scores ``[N]``
    (the top ``N_a`` glow, the others are off), a wished velocity ``[3]`` (scaled to
    V_max), then either the full precoder ``[N*K]`` (``action_mode="full"``, the paper's
@@ -34,6 +34,7 @@ the batched env with ``B = 1`` in float64, so the two give the same numbers.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -219,6 +220,8 @@ class EnvConstants:
     swing_a: float  # C3 bound on sum_k |w_nk|
     p_ref_w: float  # reward scale: max propulsion over [0, V_max] + P_max
     snr_scale: float  # (R_pd eta_eo swing)^2 / sigma^2: SNR of a unit gain at full swing
+    sinr_min: float  # SINR at which a user's rate is R_min (rate model inverted)
+    noise_amp2: float  # sigma^2 / (R_pd eta_eo)^2 [A^2]: noise referred to the LED drive current
     home_m: tuple[float, float, float]
     lo_m: tuple[float, float, float]  # box minus margin
     hi_m: tuple[float, float, float]
@@ -235,18 +238,25 @@ class EnvConstants:
         p_ref = float(np.max(propulsion_power_w(v_grid, params.rotor))) + params.comm.p_max_w
         o = params.optics
         snr_scale = (o.responsivity_a_per_w * o.eo_efficiency_w_per_a * swing) ** 2 / params.comm.noise_var_a2
+        r_min = params.comm.r_min_bit_s_hz
+        if params.comm.rate_model == "shannon":
+            sinr_min = 2.0**r_min - 1.0
+        else:  # imdd: R = 0.5 log2(1 + e SINR / (2 pi))
+            sinr_min = (4.0**r_min - 1.0) * 2.0 * np.pi / np.e
+        noise_amp2 = params.comm.noise_var_a2 / (o.responsivity_a_per_w * o.eo_efficiency_w_per_a) ** 2
         lo = tuple(float(a) + fl.box_margin_m for a in fl.box_min_m)
         hi = tuple(float(a) - fl.box_margin_m for a in fl.box_max_m)
         half = tuple(0.5 * (float(b) - float(a)) for a, b in zip(fl.box_min_m, fl.box_max_m, strict=True))
         return cls(params=params, n_leds=n, n_users=k, n_active=int(n_a), i_dc_a=float(i_dc),
                    swing_a=swing, p_ref_w=p_ref, snr_scale=float(snr_scale),
+                   sinr_min=float(sinr_min), noise_amp2=float(noise_amp2),
                    home_m=tuple(float(x) for x in fl.home_m), lo_m=lo, hi_m=hi,  # type: ignore[arg-type]
                    half_extent_m=half, led_dirs=led_directions(n, o.led_tilt_deg))  # type: ignore[arg-type]
 
 
 def observation_dim(params: SystemParams) -> int:
-    """Size of the policy input: K N (CSI) + 3 + 3 + 1 + 1."""
-    return params.comm.n_users * params.led.n_leds + 8
+    """Size of the policy input: K N (CSI) + 3 K (users) + 3 + 3 + 1 + 1."""
+    return params.comm.n_users * (params.led.n_leds + 3) + 8
 
 
 def action_dim(params: SystemParams, action_mode: ActionMode = "full") -> int:
@@ -263,11 +273,14 @@ def _check_mode(action_mode: str) -> None:
 
 # ----------------------------------------------------------------------------- observation
 def encode_observation(h_hat: torch.Tensor, pos_m: torch.Tensor, vel_m_s: torch.Tensor,
-                       slots_left: torch.Tensor, c: EnvConstants) -> torch.Tensor:
-    """Policy input [B, K N + 8] from h_hat [B, K, N], pos/vel [B, 3], slots_left [B].
+                       slots_left: torch.Tensor, c: EnvConstants,
+                       users_m: torch.Tensor | None = None) -> torch.Tensor:
+    """Policy input [B, K (N + 3) + 8] from h_hat [B, K, N], pos/vel [B, 3], slots_left [B],
+    user positions users_m [B, K, 3] (None: unknown, encoded as zeros).
 
     Features: log10 of the full-swing SNR of every gain, ``log10(snr_scale h^2)`` clipped to
-    [-10, 10] and divided by 5 (row-major [K, N]); (q - home) / half box extent; v / V_max;
+    [-10, 10] and divided by 5 (row-major [K, N]); the users' positions relative to the UAV
+    divided by the half box extent ([K, 3]); (q - home) / half box extent; v / V_max;
     slots_left / L; return slack |home - q| / (max(slots_left, 1) V_max tau), capped at 2.
     """
     fl = c.params.flight
@@ -275,16 +288,21 @@ def encode_observation(h_hat: torch.Tensor, pos_m: torch.Tensor, vel_m_s: torch.
     snr = c.snr_scale * h_hat * h_hat
     f_csi = torch.log10(snr.clamp_min(_CSI_FLOOR)).clamp(-10.0, 10.0).reshape(b, -1) / 5.0
     home = torch.tensor(c.home_m, dtype=pos_m.dtype)
-    rel = (pos_m - home) / torch.tensor(c.half_extent_m, dtype=pos_m.dtype)
+    half = torch.tensor(c.half_extent_m, dtype=pos_m.dtype)
+    rel = (pos_m - home) / half
+    if users_m is None:
+        f_users = torch.zeros(b, 3 * c.n_users, dtype=pos_m.dtype)
+    else:
+        f_users = ((users_m.to(pos_m.dtype) - pos_m[:, None, :]) / half).reshape(b, -1)
     sl = slots_left.to(pos_m.dtype)
     dist = torch.linalg.vector_norm(home - pos_m, dim=-1)
     slack = (dist / (sl.clamp_min(1.0) * fl.v_max_m_s * fl.slot_s)).clamp_max(2.0)
-    return torch.cat([f_csi, rel, vel_m_s / fl.v_max_m_s, (sl / fl.n_slots)[:, None], slack[:, None]], -1)
+    return torch.cat([f_csi, f_users, rel, vel_m_s / fl.v_max_m_s, (sl / fl.n_slots)[:, None], slack[:, None]], -1)
 
 
 def observation_vector(obs: Observation, params: SystemParams,
                        constants: EnvConstants | None = None) -> np.ndarray:
-    """The policy input [K N + 8] float32 for one :class:`Observation` (see
+    """The policy input [K (N + 3) + 8] float32 for one :class:`Observation` (see
     :func:`encode_observation`); the same numbers the batched environment produces."""
     c = constants or EnvConstants.from_params(params)
     if obs.csi_hat.shape != (c.n_users, c.n_leds):
@@ -293,21 +311,31 @@ def observation_vector(obs: Observation, params: SystemParams,
     t = encode_observation(torch.as_tensor(np.asarray(obs.csi_hat, float))[None],
                            torch.as_tensor(np.asarray(obs.uav_pos_m, float))[None],
                            torch.as_tensor(np.asarray(obs.uav_vel_m_s, float))[None],
-                           torch.tensor([float(obs.slots_left)]), c)
+                           torch.tensor([float(obs.slots_left)]), c,
+                           None if obs.user_pos_m is None else torch.as_tensor(np.asarray(obs.user_pos_m, float))[None])
     return t[0].numpy().astype(np.float32)
 
 
 # ----------------------------------------------------------------------------- action
 def decode_action(raw: torch.Tensor, h_hat: torch.Tensor, c: EnvConstants,
-                  action_mode: ActionMode = "full") -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Map raw actions [B, D] in [-1, 1] to (W [B, N, K] A, LED mask [B, N] 0/1, v_wish [B, 3] m/s).
+                  action_mode: ActionMode = "full"
+                  ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor | None]:
+    """Map raw actions [B, D] in [-1, 1] to (W [B, N, K] A, LED mask [B, N] 0/1,
+    v_wish [B, 3] m/s, SIC order [B, K] or None).
 
     LEDs: the N_a largest scores glow (C9, C8 with the hybrid-dimming I_DC); rows of the
     others are zero. Velocity: ``raw * V_max`` with its norm clipped to V_max.
-    ``full``: W_nk = swing a_nk / max(1, sum_k |a_nk|), so every row satisfies C3 and the
-    whole C3 set is reachable. ``structured``: user k gets the matched-filter beam
-    b_k = A h_hat_k / sum_n A h_hat_nk (uniform over the active LEDs when that is 0) with
-    power p_k = (a_k + 1)/2, W = swing p_k b_nk, scaled down as a whole when a row exceeds C3.
+
+    ``full`` (the paper's action): W_nk = swing a_nk / max(1, sum_k |a_nk|), so every row
+    satisfies C3 and the whole C3 set is reachable; the SIC order is left to the model
+    (ascending effective gain on h_hat).
+
+    ``structured`` (per-user power on beams fixed by the CSI): matched-filter beams
+    b_k = A h_hat_k (max entry 1); users ordered by
+    ascending beam gain (weak first); the K action entries are SINR margins
+    ``10^((a_k + 1) / 2)`` (0 to 10 dB) over the SINR that gives R_min, turned into amplitudes
+    by the closed-form SIC recursion from the strongest user down (on h_hat). W is scaled
+    down as a whole when a row would exceed C3.
     """
     raw = raw.clamp(-1.0, 1.0)
     b = raw.shape[0]
@@ -322,18 +350,31 @@ def decode_action(raw: torch.Tensor, h_hat: torch.Tensor, c: EnvConstants,
     if action_mode == "full":
         a = rest.reshape(b, n, k)
         w = c.swing_a * a / a.abs().sum(-1, keepdim=True).clamp_min(1.0)
-    elif action_mode == "structured":
-        p = 0.5 * (rest + 1.0)  # [B, K]
-        g = (h_hat.abs().transpose(1, 2) * mask[:, :, None])  # [B, N, K]
-        col = g.sum(1, keepdim=True)
-        beam = torch.where(col > 0, g / col.clamp_min(1e-30), mask[:, :, None] / float(c.n_active))
-        w = beam * p[:, None, :]
-        row = w.sum(-1).amax(-1)  # [B] largest row sum (w >= 0)
-        w = c.swing_a * w / row.clamp_min(1.0)[:, None, None]
-    else:
+        return w * mask[:, :, None], mask, v, None
+    if action_mode != "structured":
         _check_mode(action_mode)
-        raise AssertionError  # unreachable
-    return w * mask[:, :, None], mask, v
+    hm = h_hat.to(raw.dtype) * mask[:, None, :]  # [B, K, N], inactive LEDs zeroed
+    # matched-filter beams (zero forcing was tried: the array's channels are too collinear,
+    # ZF needed far more than the swing)
+    beams = hm.transpose(1, 2).clamp_min(0.0)  # [B, N, K]
+    beams = beams / beams.abs().amax(1, keepdim=True).clamp_min(1e-30)
+    g = hm @ beams  # [B, K, K] g[k, i] = h_hat_k^T A b_i
+    order = torch.argsort(torch.diagonal(g, dim1=-2, dim2=-1).abs(), dim=-1, stable=True)  # weak first
+    gs = torch.take_along_dim(torch.take_along_dim(g, order[:, :, None], 1), order[:, None, :], 2)
+    gamma = c.sinr_min * torch.pow(10.0, 0.5 * (rest + 1.0))  # [B, K] per user
+    gamma_s = torch.take_along_dim(gamma, order, 1)
+    diag2 = torch.diagonal(gs, dim1=-2, dim2=-1) ** 2
+    p2 = torch.zeros(b, k, dtype=raw.dtype)
+    for pos in range(k - 1, -1, -1):  # strongest first: it sees no interference
+        interf = (gs[:, pos, pos + 1:] ** 2 * p2[:, pos + 1:]).sum(-1)
+        need = gamma_s[:, pos] * (interf + c.noise_amp2) / diag2[:, pos].clamp_min(1e-300)
+        p2[:, pos] = torch.where(diag2[:, pos] > 0, need, torch.zeros_like(need))
+    amp = torch.zeros(b, k, dtype=raw.dtype).scatter_(1, order, p2.sqrt())
+    amp = torch.nan_to_num(amp, nan=0.0, posinf=0.0)
+    w = beams * amp[:, None, :]
+    row = w.abs().sum(-1).amax(-1)  # [B]
+    w = w * (c.swing_a / row.clamp_min(c.swing_a))[:, None, None]
+    return w * mask[:, :, None], mask, v, order
 
 
 def allocation_from_action(raw: np.ndarray | torch.Tensor, obs: Observation, c: EnvConstants,
@@ -341,9 +382,10 @@ def allocation_from_action(raw: np.ndarray | torch.Tensor, obs: Observation, c: 
     """The :class:`Allocation` of one raw action [D] for observation ``obs``."""
     h = torch.as_tensor(np.asarray(obs.csi_hat, dtype=np.float32))[None]
     r = torch.as_tensor(raw, dtype=torch.float32).reshape(1, -1)
-    w, mask, v = decode_action(r, h, c, action_mode)
+    w, mask, v, order = decode_action(r, h, c, action_mode)
     return Allocation(precoder_a=w[0].double().numpy(), led_mask=mask[0].numpy() > 0.5,
-                      i_dc_a=c.i_dc_a, velocity_wish_m_s=v[0].double().numpy(), source=source)
+                      i_dc_a=c.i_dc_a, velocity_wish_m_s=v[0].double().numpy(),
+                      sic_order=None if order is None else order[0].numpy(), source=source)
 
 
 # ----------------------------------------------------------------------------- projection
@@ -356,16 +398,20 @@ def allocation_from_action(raw: np.ndarray | torch.Tensor, obs: Observation, c: 
 #   (a_max tau)), r) slots to p = q1 + (m tau / 2) v1 (in the box, |v1| <= m a_max tau) and
 #   fly rest-to-rest p -> home in r - m slots: |p - home| <= D(r - m),
 #   D(n) = tau sum_{j=1}^{n-1} min(j a_max tau, V_max, (n - j) a_max tau); r = 0: q1 = home, v1 = 0.
+BISECTIONS = 10  # step from the safe velocity towards the wish resolved to 2^-10
 REACH_TOL_M = 1e-3  # slack on the return-home distance test (float rounding of exact endgames)
 
 
 def _d_table(c: EnvConstants, dtype: torch.dtype) -> torch.Tensor:
     """D(n) [L + 2] m: the longest rest-to-rest flight in n slots."""
     fl = c.params.flight
-    tau, vmax, amax = fl.slot_s, fl.v_max_m_s, fl.a_max_m_s2
-    out = []
-    for n in range(fl.n_slots + 2):
-        out.append(tau * sum(min(j * amax * tau, vmax, (n - j) * amax * tau) for j in range(1, n)))
+    return _d_table_cached(fl.n_slots, fl.slot_s, fl.v_max_m_s, fl.a_max_m_s2, dtype)
+
+
+@functools.lru_cache(maxsize=16)
+def _d_table_cached(n_slots: int, tau: float, vmax: float, amax: float, dtype: torch.dtype) -> torch.Tensor:
+    out = [tau * sum(min(j * amax * tau, vmax, (n - j) * amax * tau) for j in range(1, n))
+           for n in range(n_slots + 2)]
     return torch.tensor(out, dtype=dtype)
 
 
@@ -420,7 +466,7 @@ def project_velocity(v_wish: torch.Tensor, v_node: torch.Tensor, pos_m: torch.Te
     (1) the wish asks for v1 = 2 w_wish - v0, clipped to |v1 - v0| <= a_max tau then |v1| <=
     V_max; (2) per axis, v1 is clamped so that q1 and c1 stay in the box with margin; (3) if
     the result fails the return-home test, the largest step from a safe fly-home node
-    velocity towards it that passes is taken (16 bisections). See the block comment above.
+    velocity towards it that passes is taken (``BISECTIONS`` halvings). See the block comment above.
     """
     fl = c.params.flight
     tau, vmax, at = fl.slot_s, fl.v_max_m_s, fl.a_max_m_s2 * fl.slot_s
@@ -440,30 +486,33 @@ def project_velocity(v_wish: torch.Tensor, v_node: torch.Tensor, pos_m: torch.Te
         v_lo = torch.maximum(2.0 * (lo - c0) / tau, (lo - c0) / tau)
         return torch.maximum(torch.minimum(v1, v_hi), torch.minimum(v_lo, v_hi))
 
-    def ok(v1: torch.Tensor) -> torch.Tensor:
-        q1 = pos_m + 0.5 * tau * (v_node + v1)
-        good = _reachable(q1, v1, r, c, lo, hi, home, dtab) & _in_box(q1, lo, hi) & _in_box(
+    def ok(v1: torch.Tensor, sel: torch.Tensor | None = None) -> torch.Tensor:
+        q0, v0, rr = (pos_m, v_node, r) if sel is None else (pos_m[sel], v_node[sel], r[sel])
+        q1 = q0 + 0.5 * tau * (v0 + v1)
+        good = _reachable(q1, v1, rr, c, lo, hi, home, dtab) & _in_box(q1, lo, hi) & _in_box(
             q1 + 0.5 * tau * v1, lo, hi)
-        good &= (torch.linalg.vector_norm(v1 - v_node, dim=-1) <= at + 1e-9) & (
+        good &= (torch.linalg.vector_norm(v1 - v0, dim=-1) <= at + 1e-9) & (
             torch.linalg.vector_norm(v1, dim=-1) <= vmax + 1e-9)
-        last = r <= 0
+        last = rr <= 0
         at_home = (torch.linalg.vector_norm(q1 - home, dim=-1) <= REACH_TOL_M) & (
             torch.linalg.vector_norm(v1, dim=-1) <= 1e-9)
         return torch.where(last, at_home, good)
 
     want = limits(2.0 * v_wish - v_node)
-    safe = limits(_home_node_velocity(pos_m, v_node, slots_left.to(dt), c, home))
-    good = ok(want)
-    lo_t = torch.zeros(len(want), dtype=dt)
-    hi_t = torch.ones(len(want), dtype=dt)
-    if not bool(good.all()):
-        for _ in range(16):
+    v1 = want
+    bad = torch.nonzero(~ok(want)).flatten()
+    if len(bad):  # bisect between the safe fly-home velocity and the wish, only where needed
+        safe = limits(_home_node_velocity(pos_m, v_node, slots_left.to(dt), c, home))[bad]
+        wb = want[bad]
+        lo_t = torch.zeros(len(bad), dtype=dt)
+        hi_t = torch.ones(len(bad), dtype=dt)
+        for _ in range(BISECTIONS):
             mid = 0.5 * (lo_t + hi_t)
-            g_mid = ok(safe + mid[:, None] * (want - safe))
+            g_mid = ok(safe + mid[:, None] * (wb - safe), bad)
             lo_t = torch.where(g_mid, mid, lo_t)
             hi_t = torch.where(g_mid, hi_t, mid)
-    t = torch.where(good, torch.ones_like(lo_t), lo_t)
-    v1 = safe + t[:, None] * (want - safe)
+        v1 = want.clone()
+        v1[bad] = safe + lo_t[:, None] * (wb - safe)
     # C6/C7 take precedence when even the safe velocity fails (rare: the box margin absorbs it)
     v1 = _accel_clip(v1, v_node, at)
     v1 = v1 * (vmax / torch.linalg.vector_norm(v1, dim=-1, keepdim=True).clamp_min(vmax))
@@ -552,7 +601,7 @@ class BatchedUavVlcEnv:
         return torch.full((self.n_envs,), float(self.params.flight.n_slots - self.slot), dtype=self.dtype)
 
     def _obs(self) -> torch.Tensor:
-        return encode_observation(self.h_hat, self.pos, self.vel, self.slots_left(), self.c)
+        return encode_observation(self.h_hat, self.pos, self.vel, self.slots_left(), self.c, self.users)
 
     def observation(self, i: int = 0) -> Observation:
         """Mission ``i``'s current :class:`Observation` (numpy, what ``decide()`` sees)."""
@@ -564,10 +613,12 @@ class BatchedUavVlcEnv:
     # -- dynamics
     def step(self, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, dict[str, Any]]:
         """One slot for every mission with raw actions [B, D] in [-1, 1]."""
+        if self.tasks is None:
+            raise RuntimeError("call reset() before step()")
         if action.shape != (self.n_envs, self.act_dim):
             raise ValueError(f"action must have shape ({self.n_envs}, {self.act_dim}), got {tuple(action.shape)}")
-        w, mask, v_wish = decode_action(action.to(self.dtype), self.h_hat, self.c, self.action_mode)
-        return self.step_decoded(w, mask, v_wish)
+        w, mask, v_wish, order = decode_action(action.to(self.dtype), self.h_hat, self.c, self.action_mode)
+        return self.step_decoded(w, mask, v_wish, order)
 
     def step_decoded(self, precoder_a: torch.Tensor, led_mask: torch.Tensor, v_wish: torch.Tensor,
                      order: torch.Tensor | None = None, i_dc_a: float | None = None

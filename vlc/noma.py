@@ -124,7 +124,10 @@ def sinr(h_true: Any, precoder_a: Any, led_mask: Any, comm: CommParams, optics: 
         else:
             order = np.asarray(order)
     c = (optics.responsivity_a_per_w * optics.eo_efficiency_w_per_a) ** 2
-    noise = comm.noise_var_a2 / c  # work in units of (h^T w)^2
+    # work in units of the noise: s = sqrt(c) h^T w / sigma, so s^2 is an SNR (this also keeps
+    # float32 squares of ~1e-9 A amplitudes out of the denormal range)
+    amp = math.sqrt(c / comm.noise_var_a2)
+    noise = 1.0
     k = shape_of(h_true)[-2]
     if tm:
         batch = torch.broadcast_shapes(h_true.shape[:-2], w.shape[:-2], order.shape[:-1])
@@ -133,7 +136,7 @@ def sinr(h_true: Any, precoder_a: Any, led_mask: Any, comm: CommParams, optics: 
         ob = order.expand(*batch, k)
         h_s = torch.gather(hb, -2, ob[..., :, None].expand(*batch, k, hb.shape[-1]))
         w_s = torch.gather(wb, -1, ob[..., None, :].expand(*batch, wb.shape[-2], k))
-        s = h_s @ w_s  # [..., p, q]: stream of position q at the user of position p
+        s = h_s @ (w_s * amp)  # [..., p, q]: stream of position q at the user of position p
         sq = s * s
         if not comm.sic_check:
             sig = torch.diagonal(sq, dim1=-2, dim2=-1)
@@ -149,7 +152,7 @@ def sinr(h_true: Any, precoder_a: Any, led_mask: Any, comm: CommParams, optics: 
     ob = np.broadcast_to(order, (*batch, k))
     h_s = np.take_along_axis(hb, ob[..., :, None], axis=-2)
     w_s = np.take_along_axis(wb, ob[..., None, :], axis=-1)
-    s = h_s @ w_s
+    s = h_s @ (w_s * amp)
     sq = s * s
     if not comm.sic_check:
         sig = np.diagonal(sq, axis1=-2, axis2=-1)

@@ -121,8 +121,8 @@ class CommParams:
     """Link budget, QoS and transmit-power budget (DESIGN 3.3, 3.5)."""
 
     n_users: int = 4  # K
-    r_min_bit_s_hz: float = 1.0  # R_min (C1)
-    p_max_w: float = 20.0  # P_max on transmit power P_led + P_cir (C2, E6)
+    r_min_bit_s_hz: float = 0.5  # R_min (C1); physical default from the feasibility study
+    p_max_w: float = 40.0  # P_max on transmit power P_led + P_cir (C2, E6); feasibility study
     bandwidth_hz: float = 20e6  # B
     noise_var_a2: float = 2e-14  # sigma^2 = N0 B, N0 = 1e-21 A^2/Hz
     rate_model: RateModel = "shannon"
@@ -194,7 +194,7 @@ class FlightParams:
     n_slots: int = 60  # L, slots of one mission (episode)
     v_max_m_s: float = 10.0  # V_max (E9)
     a_max_m_s2: float = 6.0  # a_max
-    box_min_m: tuple[float, float, float] = (-60.0, -60.0, 5.0)  # q_min
+    box_min_m: tuple[float, float, float] = (-60.0, -60.0, 9.0)  # q_min (hover >= 10 m with the margin)
     box_max_m: tuple[float, float, float] = (60.0, 60.0, 40.0)  # q_max
     box_margin_m: float = 1.0  # planner keeps this far inside the box
     home_m: tuple[float, float, float] = (0.0, 0.0, 15.0)  # mission start/end point above launch

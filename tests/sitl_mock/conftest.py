@@ -85,3 +85,36 @@ def free_udp_port() -> int:
 @pytest.fixture
 def udp_port() -> int:
     return free_udp_port()
+
+
+def stream_for(mock: MockAutopilot, c: MemClient, seconds: float, rate_hz: float, send: Any) -> None:
+    """Call ``send()`` at ``rate_hz`` (sim) for ``seconds`` while stepping the mock."""
+    n = round(seconds * rate_hz)
+    for _ in range(n):
+        send()
+        mock.step(1.0 / rate_hz)
+
+
+def px4_into_offboard(mock: MockAutopilot, c: MemClient, target: tuple[float, float, float]) -> None:
+    """Ready -> arm -> takeoff -> 20 Hz setpoints to ``target`` -> OFFBOARD (asserts each step)."""
+    mock.step(max(0.0, mock.config.ready_after_s - mock.sim_time_s) + 0.1)
+    assert c.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == mavlink.MAV_RESULT_ACCEPTED
+    assert c.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, NAN, NAN, NAN, NAN).result == mavlink.MAV_RESULT_ACCEPTED
+    mock.step(6.0)
+    assert mock.mode.name == "AUTO.LOITER"
+    stream_for(mock, c, 1.2, 20.0, lambda: c.setpoint_pos(*target))
+    assert c.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 6, 0).result == mavlink.MAV_RESULT_ACCEPTED
+    assert mock.mode.name == "OFFBOARD"
+
+
+def ap_into_guided_hover(mock: MockAutopilot, c: MemClient, alt_m: float = 10.0) -> None:
+    """ArduCopter: ready -> GUIDED -> arm -> takeoff to ``alt_m`` (asserts each step)."""
+    mock.step(max(0.0, mock.config.ready_after_s - mock.sim_time_s) + 0.1)
+    assert c.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 4).result == mavlink.MAV_RESULT_ACCEPTED
+    assert c.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == mavlink.MAV_RESULT_ACCEPTED
+    assert c.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, alt_m).result == mavlink.MAV_RESULT_ACCEPTED
+    for _ in range(200):
+        mock.step(0.1)
+        if abs(mock.position_ned_m[2] + alt_m) < 0.2:
+            break
+    assert abs(mock.position_ned_m[2] + alt_m) < 0.2

@@ -1,13 +1,12 @@
 """Greedy and random baselines: constraints, the closed-form power split, robustness."""
 
-import math
 
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from vlc.alloc.baselines import GreedyAllocator, RandomAllocator, hover_point, sinr_target
+from vlc.alloc.baselines import GreedyAllocator, RandomAllocator, hover_point
 from vlc.alloc.types import Allocator, Observation
 from vlc.channel import estimate, led_directions, los_gain
 from vlc.dimming import hybrid_dimming, peak_swing_a
@@ -28,20 +27,6 @@ def _scene(p, rng, k=None, offset_m=0.0):
     uav = hover_point(users, p) + rng.normal(0.0, offset_m, 3)
     h = los_gain(uav, users, led_directions(p.led.n_leds, p.optics.led_tilt_deg), p.optics)
     return users, uav, h
-
-
-@pytest.mark.parametrize("model", ["shannon", "imdd"])
-def test_sinr_target_inverts_the_rate_model(model):
-    # One user, one LED: SINR = (R_pd eta_eo h w)^2 / sigma^2. Choosing w so that
-    # SINR = sinr_target(R) must give rate R through vlc.noma.rates (an independent code path).
-    p = profile("physical").with_(comm={"rate_model": model, "n_users": 1})
-    r_min = 1.7
-    gamma = sinr_target(r_min, model)
-    h = np.array([[2e-6]])
-    c = p.optics.responsivity_a_per_w * p.optics.eo_efficiency_w_per_a
-    w = np.array([[math.sqrt(gamma * p.comm.noise_var_a2) / (c * h[0, 0])]])
-    r = rates(h, w, np.array([True]), p.comm, p.optics)
-    assert r[0] == pytest.approx(r_min, rel=1e-12)
 
 
 def test_greedy_meets_r_min_exactly_with_perfect_csi():

@@ -18,7 +18,7 @@ Greedy rule (one pass, closed form, no optimisation; < 1 ms for N <= 20, K <= 30
    the usual power-domain NOMA order, passed explicitly as ``Allocation.sic_order``). The
    smallest amplitudes meeting R_min follow backwards from the strongest user:
    p_k^2 = gamma (sum_{i after k} p_i^2 + sigma^2 (1 + delta_csi)^2 / (c g_hat_k)^2), with
-   gamma the SINR that gives R_min under the profile's rate model. The factor
+   gamma the SINR that gives R_min under the profile's rate model (vlc.noma.sinr_target). The factor
    (1 + delta_csi)^2 makes the split robust to the CSI error bound: the true gain is at least
    g_hat / (1 + delta_csi), and only the noise term depends on it.
    If sum_k p_k exceeds S (C3) or the transmit power exceeds P_max (C2), all amplitudes are
@@ -44,22 +44,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from vlc.alloc.types import Allocation, Observation
+from vlc.noma import sinr_target
 from vlc.params import SystemParams
 
 _EPS = 1e-300
-
-
-def sinr_target(r_min_bit_s_hz: float, rate_model: str) -> float:
-    """SINR gamma at which one user's rate equals R_min [bit/s/Hz] (inverse of DESIGN 3.3).
-
-    shannon: R = log2(1 + SINR)               -> gamma = 2^R - 1
-    imdd:    R = 0.5 log2(1 + e SINR / (2 pi)) -> gamma = (2^(2R) - 1) 2 pi / e
-    """
-    if rate_model == "shannon":
-        return 2.0**r_min_bit_s_hz - 1.0
-    if rate_model == "imdd":
-        return (4.0**r_min_bit_s_hz - 1.0) * 2.0 * math.pi / math.e
-    raise ValueError(f"unknown rate model {rate_model!r}")
 
 
 @dataclass(frozen=True)

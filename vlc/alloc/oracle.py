@@ -66,6 +66,7 @@ __all__ = [
     "OracleResult",
     "default_order",
     "initial_led_set",
+    "noise_margin_db",
     "search_hover",
     "solve_position",
     "solve_slot",
@@ -404,7 +405,7 @@ class _CasadiProblem:
         except RuntimeError as e:
             return f"error: casadi {str(e).splitlines()[-1]}", None, math.nan
         stats = self.opti.stats()
-        t = float(stats.get("t_wall_total", math.nan))
+        t = float(stats.get("t_wall_total", stats.get("t_proc_total", math.nan)))
         if stats.get("success", False):
             return "solved", np.atleast_2d(np.asarray(sol.value(self.u))).reshape(self.u.shape), t
         rs = str(stats.get("return_status", ""))
@@ -492,6 +493,37 @@ def solve_slot(h: Any, led_mask: Any, order: Any, params: SystemParams, *,
         return result(f"error: margin problem {status2}", zero_w, -math.inf, t + t2, 2)
     margin_db = 20.0 * math.log10(s) if s > 0 else -math.inf
     return result("infeasible", to_w(u2), margin_db, t + t2, 2)
+
+
+def noise_margin_db(h: Any, led_mask: Any, order: Any, params: SystemParams, *,
+                    consistent_order: bool = False) -> float:
+    """Largest factor (in dB, 20 log10 s*) by which the noise amplitude could grow with C1-C3
+    still satisfiable for this channel h [K, N], LED set and SIC order; < 0 when infeasible.
+
+    Because the cones are homogeneous in (W, sigma), P1 at this configuration is feasible
+    for noise variance sigma'^2 iff sigma'^2 <= s*^2 sigma^2. -inf when C2 fails at zero
+    signal, +inf when R_min = 0.
+    """
+    h, mask, order = _validate_inputs(h, led_mask, order, params)
+    led, comm, optics = params.led, params.comm, params.optics
+    n_a = int(mask.sum())
+    _, i_dc = hybrid_dimming(led.dimming_eta, h.shape[1], led)
+    swing = float(peak_swing_a(i_dc, led))
+    gamma = sinr_target(comm.r_min_bit_s_hz, comm.rate_model)
+    p_cir = float(circuit_power_w(n_a, comm))
+    p_dc = led.v_led_v * led.phi_conv * n_a * i_dc
+    if p_dc + p_cir > comm.p_max_w or n_a == 0 or swing <= 0:
+        return -math.inf
+    if gamma <= 0:
+        return math.inf
+    budget = (comm.p_max_w - p_cir - p_dc) / (led.v_led_v * led.zeta_amp * swing) if led.zeta_amp > 0 else 1e9
+    c = optics.responsivity_a_per_w * optics.eo_efficiency_w_per_a
+    g = (c * swing / math.sqrt(comm.noise_var_a2)) * h[order][:, mask]
+    status, _, s, _ = _solve_clarabel(g, min(budget, float(n_a)), 1.0 / math.sqrt(gamma), True,
+                                      comm.sic_check, consistent_order)
+    if status != "solved":
+        return math.nan
+    return 20.0 * math.log10(s) if s > 0 else -math.inf
 
 
 # --------------------------------------------------------------------------- searches

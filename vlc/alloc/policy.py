@@ -67,6 +67,10 @@ class PolicyAllocator:
         self.name = algo
         self.meta = meta or {}
         self.c = EnvConstants.from_params(params)
+        self._warned = False
+        self.critic_state: dict[str, Any] | None = None
+        self.log_alpha: float | None = None
+        self.hidden: tuple[int, ...] = ()
 
     @torch.inference_mode()
     def decide(self, observation: Observation) -> Allocation:
@@ -76,13 +80,21 @@ class PolicyAllocator:
             raise ValueError(f"observation has csi_hat shape {h.shape}, this {self.algo} policy needs "
                              f"(K={self.c.n_users}, N={self.c.n_leds})")
         ht = torch.from_numpy(h)[None]
+        if observation.user_pos_m is None:
+            users = None
+            if not self._warned:
+                log.warning("%s policy: observation without user positions; encoding them as unknown", self.algo)
+                self._warned = True
+        else:
+            users = torch.as_tensor(np.asarray(observation.user_pos_m, np.float32))[None]
         x = encode_observation(ht, torch.as_tensor(np.asarray(observation.uav_pos_m, np.float32))[None],
                                torch.as_tensor(np.asarray(observation.uav_vel_m_s, np.float32))[None],
-                               torch.tensor([float(observation.slots_left)]), self.c)
+                               torch.tensor([float(observation.slots_left)]), self.c, users)
         raw = self.actor.act_mean(x)
-        w, mask, v = decode_action(raw, ht, self.c, self.action_mode)  # type: ignore[arg-type]
+        w, mask, v, order = decode_action(raw, ht, self.c, self.action_mode)  # type: ignore[arg-type]
         return Allocation(precoder_a=w[0].double().numpy(), led_mask=mask[0].numpy() > 0.5,
-                          i_dc_a=self.c.i_dc_a, velocity_wish_m_s=v[0].double().numpy(), source=self.name)
+                          i_dc_a=self.c.i_dc_a, velocity_wish_m_s=v[0].double().numpy(),
+                          sic_order=None if order is None else order[0].numpy(), source=self.name)
 
     @torch.inference_mode()
     def act(self, obs: torch.Tensor) -> torch.Tensor:
@@ -91,8 +103,10 @@ class PolicyAllocator:
 
 
 def save_policy(path: str | Path, actor: Actor, params: SystemParams, *, algo: str, action_mode: str,
-                hidden: tuple[int, ...], info: dict[str, Any] | None = None) -> Path:
-    """Write a policy file (atomically: a temporary file renamed into place)."""
+                hidden: tuple[int, ...], info: dict[str, Any] | None = None,
+                critic: torch.nn.Module | None = None, log_alpha: float | None = None) -> Path:
+    """Write a policy file (atomically: a temporary file renamed into place). ``critic``
+    (the twin critics) and ``log_alpha`` are kept when given, for meta-adaptation."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     blob = {
@@ -102,6 +116,9 @@ def save_policy(path: str | Path, actor: Actor, params: SystemParams, *, algo: s
         "actor": {k: v.detach().clone() for k, v in actor.state_dict().items()},
         "info": dict(info or {}),
     }
+    if critic is not None:
+        blob["critic"] = {k: v.detach().clone() for k, v in critic.state_dict().items()}
+        blob["log_alpha"] = float(log_alpha if log_alpha is not None else 0.0)
     tmp = path.with_suffix(path.suffix + ".tmp")
     torch.save(blob, tmp)
     tmp.replace(path)
@@ -140,8 +157,29 @@ def load_policy(path: str | Path, params: SystemParams | None = None) -> PolicyA
         actor.load_state_dict(blob["actor"])
     except RuntimeError as exc:
         raise PolicyError(f"{path}: actor weights do not match the recorded shape ({str(exc).splitlines()[0][:120]})") from exc
-    return PolicyAllocator(actor, use, action_mode=mode, algo=blob["algo"],
-                           meta={"path": str(path), **blob.get("info", {})})
+    pol = PolicyAllocator(actor, use, action_mode=mode, algo=blob["algo"],
+                          meta={"path": str(path), **blob.get("info", {})})
+    pol.critic_state = blob.get("critic")
+    pol.log_alpha = blob.get("log_alpha")
+    pol.hidden = tuple(blob["hidden"])
+    return pol
+
+
+def agent_from_policy(pol: PolicyAllocator, cfg: Any = None) -> Any:
+    """A :class:`~vlc.alloc.sac.SACAgent` initialised from a policy file's actor and critics
+    (the meta-trained initialisation for :func:`vlc.alloc.meta_sac.adapt`)."""
+    from vlc.alloc.sac import SACAgent, SACConfig
+
+    if pol.critic_state is None:
+        raise PolicyError(f"{pol.meta.get('path', 'policy')}: no critics stored; cannot adapt it")
+    cfg = cfg or SACConfig(hidden=pol.hidden, action_mode=pol.action_mode)  # type: ignore[arg-type]
+    agent = SACAgent(pol.actor.trunk[0].in_features, pol.actor.n_act, cfg)
+    agent.actor.load_state_dict(pol.actor.state_dict())
+    agent.critic.load_state_dict(pol.critic_state)
+    agent.critic_target.load_state_dict(pol.critic_state)
+    with torch.no_grad():
+        agent.log_alpha.fill_(float(pol.log_alpha or 0.0))
+    return agent
 
 
 def _param_diff(a: dict[str, Any], b: dict[str, Any]) -> str:

@@ -6,7 +6,7 @@ tested reference implementation (clipped surrogate, GAE, value clipping off, adv
 normalisation); we only supply the environment and the decoding of its action into an
 :class:`~vlc.alloc.types.Allocation`. Everything the learned allocators see and do is the
 same: observation :func:`vlc.env.encode_observation`, action :func:`vlc.env.decode_action`
-(``action_mode`` as for SAC, default ``"full"``), reward (erratum E2), the velocity
+(``action_mode`` as for the committed SAC models, default ``"structured"``), reward (erratum E2), the velocity
 projection and the scoring by :func:`vlc.system.evaluate_slot`.
 
 Training runs on :class:`BatchedVecEnv`, an SB3 ``VecEnv`` over
@@ -55,7 +55,7 @@ class PPOConfig:
     clip_range: float = 0.2
     ent_coef: float = 0.0
     hidden: tuple[int, ...] = (256, 256)  # as the SAC actor
-    action_mode: str = "full"
+    action_mode: str = "structured"  # as the committed SAC / Meta-SAC models (uav-vlc train's default)
 
     def __post_init__(self) -> None:
         if self.n_envs < 1 or self.n_steps < 2 or self.batch_size < 2:
@@ -176,17 +176,25 @@ class PPOAllocator:
 
     name = "ppo"
 
-    def __init__(self, model: Any, params: SystemParams, action_mode: str = "full") -> None:
-        from vlc.env import EnvConstants
+    def __init__(self, model: Any, params: SystemParams, action_mode: str | None = None) -> None:
+        from vlc.env import EnvConstants, action_dim, observation_dim
 
         self.model = model
         self.params = params
-        self.action_mode = action_mode
         self._c = EnvConstants.from_params(params)
         n_obs = int(model.observation_space.shape[0])
-        if n_obs != self._c.n_users * self._c.n_leds + 8:
+        n_act = int(model.action_space.shape[0])
+        if n_obs != observation_dim(params):
             raise ValueError(f"PPO model expects {n_obs} inputs; params give K={self._c.n_users}, "
-                             f"N={self._c.n_leds} ({self._c.n_users * self._c.n_leds + 8} inputs)")
+                             f"N={self._c.n_leds} ({observation_dim(params)} inputs)")
+        modes = [m for m in ("structured", "full") if action_dim(params, m) == n_act]  # type: ignore[arg-type]
+        if action_mode is None:
+            if not modes:
+                raise ValueError(f"PPO model has {n_act} actions, which fits no action mode for these params")
+            action_mode = modes[0]
+        elif action_mode not in modes:
+            raise ValueError(f"PPO model has {n_act} actions, not those of action mode {action_mode!r}")
+        self.action_mode = action_mode
 
     def decide(self, observation: Observation) -> Allocation:
         import torch
@@ -269,11 +277,11 @@ def load_ppo(spec: str | Path, params: SystemParams) -> PPOAllocator:
     if not path.exists():
         raise FileNotFoundError(
             f"no PPO model at {path}; train one with `uav-vlc reproduce` or pass a .zip file")
-    action_mode = "full"
+    action_mode: str | None = None
     meta_path = path.with_suffix(".json")
     if meta_path.exists():
         meta = json.loads(meta_path.read_text())
-        action_mode = str(meta.get("action_mode", "full"))
+        action_mode = meta.get("action_mode")
         if (meta.get("n_leds"), meta.get("n_users")) != (params.led.n_leds, params.comm.n_users):
             raise ValueError(f"PPO model {path} is for N={meta.get('n_leds')}, K={meta.get('n_users')}; "
                              f"params have N={params.led.n_leds}, K={params.comm.n_users}")

@@ -5,8 +5,9 @@
 
 Shows a progress bar (slot-steps/s, training return, feasible fraction, power), evaluates
 the deterministic policy on held-out tasks every ``--eval-every`` slot-steps, writes
-TensorBoard scalars (``--logdir``), checkpoints every ``--checkpoint-every`` seconds to
-``OUT.ckpt`` (``--resume`` continues from it) and writes the policy file ``OUT`` plus the
+TensorBoard scalars (``--logdir``, default ``runs/<name>``), checkpoints every
+``--checkpoint-every`` seconds (``runs/<name>/checkpoint.pt``; ``--resume`` continues from
+it) and writes the policy file ``OUT`` plus the
 learning curve ``OUT.json`` at the end. Ctrl-C stops cleanly: the checkpoint and the policy
 file are written before exiting with status 130.
 """
@@ -44,8 +45,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="full W (the paper) or per-user powers on matched beams")
     p.add_argument("--eval-every", type=int, default=None, help="slot-steps between evaluations")
     p.add_argument("--eval-tasks", type=int, default=None, help="held-out tasks per evaluation")
+    p.add_argument("--checkpoint", type=Path, default=None,
+                   help="checkpoint file (default runs/<name>/checkpoint.pt)")
     p.add_argument("--checkpoint-every", type=float, default=60.0, help="seconds between checkpoints")
-    p.add_argument("--resume", action="store_true", help="continue from OUT.ckpt if it exists")
+    p.add_argument("--resume", action="store_true", help="continue from the checkpoint if it exists")
     p.add_argument("--logdir", type=Path, default=None, help="TensorBoard directory (default runs/<name>)")
     p.add_argument("--no-tensorboard", action="store_true")
     p.add_argument("--time-limit", type=float, default=None, help="stop after this many seconds")
@@ -105,9 +108,9 @@ def run(args: argparse.Namespace) -> int:
     if steps < 1:
         raise ValueError(f"--steps must be >= 1, got {steps}")
     out: Path = args.out or model_path(args.algo, params)
-    ckpt = out.with_suffix(out.suffix + ".ckpt")
-    curve_path = out.with_suffix(".json")
     name = out.stem
+    ckpt = args.checkpoint or Path("runs") / name / "checkpoint.pt"
+    curve_path = out.with_suffix(".json")
     trainer: Any = SACTrainer(params, cfg, args.seed) if args.algo == "sac" else MetaSACTrainer(params, cfg, args.seed)
     curve: list[dict[str, float]] = []
     wall0 = 0.0
@@ -123,7 +126,7 @@ def run(args: argparse.Namespace) -> int:
     writer = None
     if not args.no_tensorboard:
         from torch.utils.tensorboard import SummaryWriter
-        writer = SummaryWriter(str(args.logdir or Path("runs") / name))
+        writer = SummaryWriter(str(args.logdir or Path("runs") / name / "tb"))
     eval_tasks = heldout_tasks(params, n_eval)
     command = "uav-vlc train " + " ".join(sys.argv[2:]) if sys.argv[1:2] == ["train"] else " ".join(sys.argv)
 
@@ -149,7 +152,8 @@ def run(args: argparse.Namespace) -> int:
                 "config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(cfg).items()},
                 "eval": curve[-1] if curve else None}
         save_policy(out, trainer.policy_actor(), params, algo=args.algo, action_mode=cfg.action_mode,
-                    hidden=cfg.hidden, info=info)
+                    hidden=cfg.hidden, info=info, critic=trainer.agent.critic,
+                    log_alpha=trainer.agent.log_alpha.item())
         curve_path.write_text(json.dumps({"info": info, "curve": curve}, indent=1))
 
     t0 = time.perf_counter()

@@ -38,6 +38,7 @@ log = logging.getLogger(__name__)
 
 EVAL_STREAM = 0x6576616C  # "eval": the held-out task stream, distinct from training seeds
 POLICY_NAMES = ("greedy", "random", "oracle", "meta-sac", "sac", "ppo")
+STATEFUL = ("random", "oracle")
 
 # metric name -> (description, unit) ; all are per-task slot means
 METRICS: dict[str, tuple[str, str]] = {
@@ -75,11 +76,14 @@ def params_for(profile_name: str, *, n_leds: int | None = None, n_users: int | N
     return p.with_(led=led, comm=comm, flight=flight)
 
 
-def make_allocator(spec: str, params: SystemParams, *, seed: int = 0) -> Allocator:
+def make_allocator(spec: str, params: SystemParams, *, seed: int = 0,
+                   oracle_kwargs: dict[str, Any] | None = None) -> Allocator:
     """An allocator from a name (:data:`POLICY_NAMES`) or a model file.
 
     ``.zip`` files are PPO models (:mod:`vlc.alloc.ppo`); other files and ``meta-sac``/
-    ``sac`` go to :func:`vlc.alloc.policy.load_allocator`. ``seed`` seeds ``random``.
+    ``sac`` go to :func:`vlc.alloc.policy.load_allocator`. ``seed`` seeds ``random``;
+    ``oracle_kwargs`` go to :class:`vlc.alloc.oracle.OracleAllocator` (e.g. a cheaper
+    hover search).
     """
     if spec == "greedy":
         from vlc.alloc.baselines import GreedyAllocator
@@ -94,7 +98,7 @@ def make_allocator(spec: str, params: SystemParams, *, seed: int = 0) -> Allocat
             from vlc.alloc.oracle import OracleAllocator
         except ImportError as exc:
             raise EvaluationError(f"the oracle is not available in this checkout: {exc}") from exc
-        return OracleAllocator(params)
+        return OracleAllocator(params, **(oracle_kwargs or {}))
     if spec == "ppo" or spec.endswith(".zip"):
         from vlc.alloc.ppo import load_ppo
 
@@ -231,12 +235,14 @@ def evaluate_allocators(allocators: Sequence[Allocator], params: SystemParams, t
 
 def evaluate(spec: str, params: SystemParams, n_tasks: int, seed: int, *,
              clock: Callable[[], float] | None = None,
-             on_slot: Callable[[int, int], None] | None = None) -> EvalResult:
+             on_slot: Callable[[int, int], None] | None = None,
+             oracle_kwargs: dict[str, Any] | None = None) -> EvalResult:
     """Build the allocator(s) for ``spec`` and evaluate them on held-out tasks."""
     tasks = held_out_tasks(params, n_tasks, seed)
-    if spec == "random":  # one generator per mission, seeded from the task stream
-        allocs = [make_allocator("random", params, seed=seed * 100_003 + i) for i in range(n_tasks)]
-    else:
+    if spec in STATEFUL:  # one allocator per mission (random: own generator; oracle: hover target)
+        allocs = [make_allocator(spec, params, seed=seed * 100_003 + i, oracle_kwargs=oracle_kwargs)
+                  for i in range(n_tasks)]
+    else:  # greedy and the learned policies keep no state between slots: share one
         a = make_allocator(spec, params, seed=seed)
         allocs = [a] * n_tasks
     res = evaluate_allocators(allocs, params, tasks, seed=seed, clock=clock, on_slot=on_slot)

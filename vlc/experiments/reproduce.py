@@ -82,16 +82,24 @@ class Preset:
     table_policies: tuple[str, ...] = TABLE_POLICIES
     sweep_policies: tuple[str, ...] = ("greedy", "oracle", "meta-sac")
     oracle_in_sweeps: bool = True
+    oracle_sweep_profiles: tuple[str, ...] = ("physical",)  # the oracle is too slow at K = 30
+    # OracleAllocator options per profile (a cheaper hover search where a slot costs seconds)
+    oracle_kwargs: dict[str, dict[str, Any]] = field(default_factory=lambda: {
+        "paper": {"replan_m": 10.0, "hover_kwargs": {"grid_xy": 3, "grid_z": 2, "refine_iters": 3,
+                                                     "led_swaps": False}}})
     users: dict[str, tuple[int, ...]] = field(default_factory=lambda: {"paper": (5, 10, 15, 20, 25, 30)})
     user_factors: tuple[float, ...] = (0.25, 0.5, 1.0, 1.5, 2.0)
     p_max_factors: tuple[float, ...] = (0.5, 0.75, 1.0, 1.5, 2.0)
     r_min_factors: tuple[float, ...] = (0.25, 0.5, 1.0, 1.5, 2.0)
 
 
+_CHEAP_ORACLE: dict[str, Any] = {"replan_m": 1e9, "hover_kwargs": {
+    "grid_xy": 2, "grid_z": 1, "refine_iters": 0, "led_swaps": False}}
 PRESETS: dict[str, Preset] = {
     "smoke": Preset(name="smoke", tasks=3, oracle_tasks=1, n_slots=6, ppo_steps=2048,
                     users={"paper": (10, 30)}, user_factors=(0.5, 1.0), p_max_factors=(0.5, 1.0),
-                    r_min_factors=(0.5, 1.0)),
+                    r_min_factors=(0.5, 1.0), oracle_sweep_profiles=(),
+                    oracle_kwargs={"physical": _CHEAP_ORACLE, "paper": _CHEAP_ORACLE}),
     "full": Preset(name="full"),
 }
 
@@ -129,32 +137,32 @@ def committed_model(algo: str, params: SystemParams) -> Path | None:
 
 
 def model_history(model_path: Path | None) -> list[dict[str, float]] | None:
-    """Training history stored beside (``.json``) or inside a committed model, if any:
-    a list of {"episodes": e, "p_tot_w": P, ...}."""
+    """Training curve stored beside a committed model (``<model>.json``, written by
+    ``uav-vlc train``: ``{"curve": [{"episodes", "power_w", ...}]}``), as a list of
+    ``{"episodes": e, "p_tot_w": P, ...}``; None when there is none."""
     if model_path is None:
         return None
     meta = model_path.with_suffix(".json")
-    cand: Any = None
-    if meta.exists():
-        try:
-            cand = json.loads(meta.read_text())
-        except ValueError:
-            cand = None
-    if cand is None:
-        try:
-            import torch
-
-            cand = torch.load(model_path, map_location="cpu", weights_only=False)
-        except Exception as exc:  # an unreadable model is reported by the evaluation itself
-            log.warning("cannot read training history from %s: %s", model_path, exc)
-            return None
-    hist = cand.get("history") if isinstance(cand, dict) else None
-    if isinstance(hist, dict) and "episodes" in hist and "p_tot_w" in hist:
-        hist = [{"episodes": float(e), "p_tot_w": float(p)}
-                for e, p in zip(hist["episodes"], hist["p_tot_w"], strict=False)]
-    if not isinstance(hist, list) or not hist or not all(isinstance(h, dict) and "p_tot_w" in h for h in hist):
+    if not meta.exists():
         return None
-    return [{k: float(v) for k, v in h.items() if isinstance(v, int | float)} for h in hist]
+    try:
+        blob = json.loads(meta.read_text())
+    except ValueError as exc:
+        log.warning("unreadable training curve %s: %s", meta, exc)
+        return None
+    curve = blob.get("curve") if isinstance(blob, dict) else None
+    if not isinstance(curve, list):
+        return None
+    out = []
+    for row in curve:
+        if not isinstance(row, dict):
+            continue
+        power = row.get("p_tot_w", row.get("power_w"))
+        if isinstance(power, int | float) and math.isfinite(power):
+            out.append({"episodes": float(row.get("episodes", len(out) + 1)), "p_tot_w": float(power),
+                        **{k: float(v) for k, v in row.items()
+                           if k in ("env_steps", "feasible", "ee", "return") and isinstance(v, int | float)}})
+    return out or None
 
 
 def preset_params(prof: str, preset: Preset, **overrides: Any) -> SystemParams:
@@ -193,15 +201,17 @@ def execute(config: dict[str, Any]) -> dict[str, Any]:
     if kind == "train_ppo":
         from vlc.alloc.ppo import PPOConfig, train_ppo
 
+        ppo = dict(config["ppo"])
+        ppo["hidden"] = tuple(ppo.get("hidden", (256, 256)))
         _, hist = train_ppo(params, int(config["steps"]), seed=int(config["seed"]),
-                            cfg=PPOConfig(**config["ppo"]), out_path=config["out"])
+                            cfg=PPOConfig(**ppo), out_path=config["out"])
         return {"path": str(Path(config["out"]).with_suffix(".zip")), "history": hist,
                 "wall_s": time.perf_counter() - t0}
     if kind == "eval":
         from vlc.experiments.evaluate import evaluate
 
         res = evaluate(config["policy"], params, int(config["tasks"]), int(config["seed"]),
-                       clock=time.perf_counter)
+                       clock=time.perf_counter, oracle_kwargs=config.get("oracle_kwargs") or None)
         out = res.to_dict()
         out["policy"] = config["label"]
         out["wall_s"] = time.perf_counter() - t0
@@ -220,11 +230,13 @@ class EvalJob:
     group: str  # "table", "users", "p_max", "r_min"
     x: float | None = None
     digest: str = ""
+    oracle_kwargs: dict[str, Any] = field(default_factory=dict)
 
     def config(self) -> dict[str, Any]:
         return {"kind": "eval", "policy": self.spec, "label": self.label,
                 "params": self.params.to_dict(), "tasks": self.tasks, "seed": self.seed,
-                "code": code_digest(self.label), "model": self.digest}
+                "code": code_digest(self.label), "model": self.digest,
+                "oracle_kwargs": self.oracle_kwargs if self.label == "oracle" else {}}
 
 
 def _learned_spec(label: str, params: SystemParams, ppo_models: dict[tuple[str, int], str],
@@ -259,13 +271,15 @@ def plan_evals(preset: Preset, ppo_models: dict[tuple[str, int], str]) -> tuple[
             spec, digest = found
         else:
             spec, digest = label, ""
-        jobs.append(EvalJob(prof, label, spec, params, tasks, preset.seed, group, x, digest))
+        okw = dict(preset.oracle_kwargs.get(prof, {})) if label == "oracle" else {}
+        jobs.append(EvalJob(prof, label, spec, params, tasks, preset.seed, group, x, digest, okw))
 
     for prof in preset.profiles:
         for n in preset.leds:
             for label in preset.table_policies:
                 add(prof, label, preset_params(prof, preset, n_leds=n), "table", None)
-        sweep_pol = [p for p in preset.sweep_policies if p != "oracle" or preset.oracle_in_sweeps]
+        sweep_pol = [p for p in preset.sweep_policies if p != "oracle"
+                     or (preset.oracle_in_sweeps and prof in preset.oracle_sweep_profiles)]
         for which, key in (("users", "n_users"), ("p_max", "p_max_w"), ("r_min", "r_min_bit_s_hz")):
             for x in sweep_values(prof, preset, which):
                 for n in preset.leds:
@@ -298,7 +312,10 @@ def _ratio(a: dict[str, Any] | None, b: dict[str, Any] | None, metric: str, seed
         xa, xb = xa[:n], xb[:n]
         paired = a["task_seeds"][:n] == b["task_seeds"][:n]
     iv = percent_change(ratio_ci(xa, xb, paired=paired, seed=seed))
-    return {**iv.to_dict(), "paired": paired}
+    out: dict[str, Any] = {**iv.to_dict(), "paired": paired}
+    if not math.isfinite(iv.mean):
+        out["reason"] = "the reference mean is 0 (no rate at all): a % change is undefined"
+    return out
 
 
 def assemble(preset: Preset, jobs: list[EvalJob], results: list[dict[str, Any] | None],
@@ -384,6 +401,8 @@ def _fmt(s: dict[str, float] | None, digits: int = 3) -> str:
 
 
 def _pct(s: dict[str, Any] | None) -> str:
+    if s and s.get("reason"):
+        return "undefined (reference 0)"
     if not s or not math.isfinite(s.get("mean", math.nan)):
         return "n/a"
     lo, hi = s.get("low", math.nan), s.get("high", math.nan)
@@ -599,7 +618,7 @@ def reproduce(preset: Preset, out: Path, *, workers: int = 2, ray_address: str |
     # 1. PPO training
     from vlc.alloc.ppo import PPOConfig
 
-    ppo_cfg = asdict(PPOConfig())
+    ppo_cfg = {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(PPOConfig()).items()}
     train_cfgs, train_keys = [], []
     if "ppo" in preset.table_policies:
         for prof in preset.profiles:

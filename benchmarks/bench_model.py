@@ -1,0 +1,208 @@
+"""Speed of the system model and of the one-slot oracle; writes docs/bench-model.md.
+
+evaluate_slot with N = 20 LEDs and K = 30 users (float32, batch B = 1024):
+  - a per-slot numpy loop (one call per slot; with and without argument checks),
+  - batched eager torch (validate=False),
+  - the same under torch.compile,
+each with 1 and 2 torch threads, and with the opt-in allocator tuning
+(vlc._backend.tune_allocator_for_batches). The oracle: one SOCP per slot with each
+backend (paper profile, K = 30, N = 20, feasible instance), and the LED and hover searches
+of the physical defaults.
+
+Usage: python benchmarks/bench_model.py [--repeats 30] [--out docs/bench-model.md]
+Figures are medians over repeats on a shared, loaded 2-core machine; compare side by side.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import statistics
+import sys
+import time
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import torch  # noqa: E402
+
+from vlc._backend import tune_allocator_for_batches  # noqa: E402
+from vlc.alloc.oracle import (  # noqa: E402
+    default_order,
+    initial_led_set,
+    search_hover,
+    solve_position,
+    solve_slot,
+)
+from vlc.channel import estimate, led_directions, los_gain  # noqa: E402
+from vlc.dimming import hybrid_dimming  # noqa: E402
+from vlc.env import sample_task  # noqa: E402
+from vlc.params import profile  # noqa: E402
+from vlc.system import evaluate_slot  # noqa: E402
+
+B, K, N = 1024, 30, 20
+
+
+def median_time(fn: Any, repeats: int, warmup: int = 3) -> float:
+    for _ in range(warmup):
+        fn()
+    ts = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t0)
+    return statistics.median(ts)
+
+
+def make_batch(seed: int = 0) -> tuple[Any, ...]:
+    p = profile("physical").with_(comm={"n_users": K}, led={"n_leds": N})
+    rng = np.random.default_rng(seed)
+    dirs = led_directions(N, p.optics.led_tilt_deg)
+    uav = rng.uniform([-10, -10, 10], [10, 10, 30], size=(B, 3))
+    users = np.concatenate([rng.uniform(-15, 15, size=(B, K, 2)), np.zeros((B, K, 1))], -1)
+    h = los_gain(uav, users, dirs, p.optics)
+    hh = estimate(h, rng, p.optics)
+    n_a, i_dc = hybrid_dimming(p.led.dimming_eta, N, p.led)
+    mask = np.zeros((B, N))
+    idx = np.argsort(rng.uniform(size=(B, N)), axis=1)[:, :n_a]
+    np.put_along_axis(mask, idx, 1.0, axis=1)
+    w = rng.uniform(-1, 1, size=(B, N, K)) * (0.5 / K)
+    vel = rng.uniform(-8, 8, size=(B, 3))
+    return p, h, hh, w, mask, i_dc, uav, vel
+
+
+def bench_evaluate(repeats: int) -> list[tuple[str, float]]:
+    p, h, hh, w, mask, i_dc, pos, vel = make_batch()
+    rows: list[tuple[str, float]] = []
+    n_loop = 256  # slots per timing of the numpy loop
+
+    def loop(validate: bool) -> None:
+        for b in range(n_loop):
+            evaluate_slot(h[b], hh[b], w[b], mask[b], i_dc, p, pos_m=pos[b], vel_m_s=vel[b],
+                          prev_vel_m_s=vel[b], validate=validate)
+
+    torch.set_num_threads(1)
+    rows.append(("numpy per-slot loop, validate=True (1 thread)", n_loop / median_time(lambda: loop(True), max(3, repeats // 5))))
+    rows.append(("numpy per-slot loop, validate=False (1 thread)", n_loop / median_time(lambda: loop(False), max(3, repeats // 5))))
+    t = [torch.tensor(a, dtype=torch.float32) for a in (h, hh, w, mask, pos, vel)]
+
+    def eager() -> Any:
+        return evaluate_slot(t[0], t[1], t[2], t[3], i_dc, p, pos_m=t[4], vel_m_s=t[5],
+                             prev_vel_m_s=t[5], validate=False)
+
+    def core(h_, hh_, w_, m_, pos_, vel_):
+        m = evaluate_slot(h_, hh_, w_, m_, i_dc, p, pos_m=pos_, vel_m_s=vel_, prev_vel_m_s=vel_,
+                          validate=False)
+        return m.rates_bit_s_hz, m.p_tot_w, m.ee_bit_j_hz, m.violation, m.feasible
+
+    compiled = torch.compile(core, dynamic=False)
+    for tuned in (False, True):
+        if tuned:
+            tune_allocator_for_batches()
+        tag = "allocator tuned" if tuned else "default allocator"
+        for threads in (1, 2):
+            torch.set_num_threads(threads)
+            rows.append((f"torch eager f32, B={B}, {threads} thread(s), {tag}", B / median_time(eager, repeats)))
+            try:
+                rows.append((f"torch.compile f32, B={B}, {threads} thread(s), {tag}",
+                             B / median_time(lambda: compiled(*t), repeats, warmup=3)))
+            except Exception as e:  # compile support depends on the platform toolchain
+                rows.append((f"torch.compile failed: {type(e).__name__}: {str(e).splitlines()[0][:80]}", float("nan")))
+    torch.set_num_threads(1)
+    # numpy == torch check on this batch (so the speed is of the right numbers)
+    m_np = evaluate_slot(h, hh, w, mask, i_dc, p, pos_m=pos, vel_m_s=vel, prev_vel_m_s=vel)
+    m_t = eager()
+    err = float(np.max(np.abs(m_t.rates_bit_s_hz.double().numpy() - m_np.rates_bit_s_hz)))
+    rows.append((f"check: max |rate torch f32 - numpy f64| = {err:.2e} bit/s/Hz", float("nan")))
+    return rows
+
+
+def bench_oracle(repeats: int) -> list[tuple[str, float, str]]:
+    out: list[tuple[str, float, str]] = []
+    pp = profile("paper").with_(led={"n_leds": N})
+    rng = np.random.default_rng(1)
+    # a feasible paper-profile instance: hover search on one task, then re-solve there
+    task = sample_task(rng, pp)
+    hv = search_hover(task.user_pos0_m, pp, grid_xy=3, grid_z=3, refine_iters=6)
+    h = los_gain(hv.position_m, task.user_pos0_m, led_directions(N, pp.optics.led_tilt_deg), pp.optics)
+    mask, order = hv.result.led_mask, hv.result.order
+    note = "feasible" if hv.feasible else "infeasible (margin solve included)"
+    for be, reps in (("clarabel", repeats), ("cvxpy", max(3, repeats // 3)), ("casadi", 3)):
+        solve_slot(h, mask, order, pp, backend=be)  # build / compile once
+        t = median_time(lambda be=be: solve_slot(h, mask, order, pp, backend=be), reps, warmup=1)
+        r = solve_slot(h, mask, order, pp, backend=be)
+        out.append((f"solve_slot {be}, paper K=30 N=20 N_a=10 ({note})", t * 1e3,
+                    f"{r.status}, P_led {r.p_led_w * 1e3:.3f} mW"))
+    ph = profile("physical")
+    task = sample_task(np.random.default_rng(2), ph)
+    pos = np.array([*task.hotspot_center_m[:2], 10.0])
+    h = los_gain(pos, task.user_pos0_m, led_directions(ph.led.n_leds, ph.optics.led_tilt_deg), ph.optics)
+    n_a, _ = hybrid_dimming(ph.led.dimming_eta, ph.led.n_leds, ph.led)
+    m0 = initial_led_set(h, n_a)
+    t = median_time(lambda: solve_slot(h, m0, default_order(h, m0), ph), repeats)
+    out.append((f"solve_slot clarabel, physical K={ph.comm.n_users} N={ph.led.n_leds}", t * 1e3, ""))
+    t = median_time(lambda: solve_position(h, ph), max(3, repeats // 3))
+    r = solve_position(h, ph)
+    out.append((f"solve_position (LED swaps + 2 orders), physical K={ph.comm.n_users} N={ph.led.n_leds}",
+                t * 1e3, f"{r.n_solves} SOCPs, {r.status}"))
+    t = median_time(lambda: search_hover(task.user_pos0_m, ph), 3, warmup=1)
+    hv = search_hover(task.user_pos0_m, ph)
+    out.append((f"search_hover, physical K={ph.comm.n_users} N={ph.led.n_leds}", t * 1e3,
+                f"{hv.n_positions} positions, {hv.n_solves} SOCPs, {hv.result.status}"))
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeats", type=int, default=30)
+    ap.add_argument("--out", type=Path, default=ROOT / "docs" / "bench-model.md")
+    ap.add_argument("--skip-oracle", action="store_true")
+    args = ap.parse_args(argv)
+    if args.repeats < 3:
+        ap.error("--repeats must be >= 3")
+    t0 = time.perf_counter()
+    print("evaluate_slot ...", flush=True)
+    ev = bench_evaluate(args.repeats)
+    for name, v in ev:
+        print(f"  {name}: {v:,.0f} slots/s", flush=True)
+    orc = [] if args.skip_oracle else bench_oracle(args.repeats)
+    for name, v, note in orc:
+        print(f"  {name}: {v:.1f} ms {note}", flush=True)
+    base = next(v for n, v in ev if n.startswith("numpy per-slot loop, validate=False"))
+    load = os.getloadavg()
+    lines = ["# Benchmark: system model and oracle", "",
+             f"Command: `python benchmarks/bench_model.py {' '.join(argv if argv is not None else sys.argv[1:])}`  ",
+             f"Date: {datetime.now(UTC).strftime('%Y-%m-%d %H:%M UTC')}; machine: {platform.machine()}, "
+             f"{os.cpu_count()} cores shared with five other jobs (load average {load[0]:.1f}, {load[1]:.1f}), "
+             f"torch {torch.__version__}, numpy {np.__version__}; run time {time.perf_counter() - t0:.0f} s.  ",
+             f"Medians over {args.repeats} repeats. Absolute numbers move with the load; the ratios "
+             "in one run are what to compare.", "",
+             f"## evaluate_slot, N = {N}, K = {K}", "",
+             "| variant | slots/s | vs. numpy loop |", "|---|---|---|"]
+    for name, v in ev:
+        if np.isnan(v):
+            lines.append(f"| {name} | - | - |")
+        else:
+            lines.append(f"| {name} | {v:,.0f} | {v / base:.1f}x |")
+    lines += ["", "Anchors from the issue (quick prototype, same machine): numpy loop ~26 000, "
+              "eager torch ~170 000, torch.compile ~350 000 slots/s (f32, B = 1024, 2 threads); "
+              "goal >= 400 000 slots/s.", ""]
+    if orc:
+        lines += ["## Oracle", "", "| what | median time per call [ms] | note |", "|---|---|---|"]
+        lines += [f"| {n} | {v:.1f} | {note} |" for n, v, note in orc]
+        lines += ["", "Anchors from the issue: cvxpy + Clarabel ~120 ms, CasADi + SuperSCS ~600 ms per "
+                  "slot; goal < 100 ms per slot.", ""]
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text("\n".join(lines) + "\n")
+    print(f"wrote {args.out}", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,295 @@
+"""Feasibility study of P1 (DESIGN 3.5): how often can the UAV serve every user at R_min?
+
+For random tasks (``vlc.env.sample_task``: hotspot centre within ``hotspot_center_max_m``
+of home, K users uniform in a disc of radius ``hotspot_radius_m``), the oracle
+(``vlc.alloc.oracle.search_hover``: position grid + compass refinement, LED set with swap
+search, SIC order weakest-first) looks for a hover position where P1 is feasible on the
+true channel. Reported per configuration: the fraction of feasible tasks, the median
+transmit power of the feasible ones, and the median noise margin (dB) at the position found.
+
+Sweeps (each around the profile's defaults, for N = 1, 10, 20): K, R_min, hotspot radius,
+LED tilt (N = 10, 20), and the SIC rule (explicit weakest-first order vs. the model's
+"ascending effective gain" rule). The ``paper`` profile's normalised noise is chosen from
+the noise margin: P1 at a position is feasible for sigma^2 <= s*^2 sigma_ref^2, so the
+sigma^2 that makes 90 % of tasks feasible is sigma_ref^2 times the 10th percentile of s*^2,
+and we take half of it (3 dB of slack).
+
+Usage:  python benchmarks/feasibility.py [--tasks 20] [--seed 2026] [--out docs] [--quick]
+Writes docs/feasibility.json, docs/feasibility.md and docs/feasibility_*.png.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import platform
+import sys
+import time
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from vlc.alloc.oracle import noise_margin_db, search_hover  # noqa: E402
+from vlc.channel import led_directions, los_gain  # noqa: E402
+from vlc.dimming import hybrid_dimming  # noqa: E402
+from vlc.env import sample_task  # noqa: E402
+from vlc.params import SystemParams, profile  # noqa: E402
+
+N_VALUES = (1, 10, 20)
+
+
+@dataclass
+class Config:
+    sweep: str
+    value: float
+    n_leds: int
+    params: SystemParams
+    consistent_order: bool = False
+
+
+def _with(p: SystemParams, n: int, **groups: dict[str, Any]) -> SystemParams:
+    led = dict(groups.pop("led", {}))
+    led["n_leds"] = n
+    return p.with_(led=led, **groups)
+
+
+def physical_configs(base: SystemParams) -> list[Config]:
+    out: list[Config] = []
+    k0, r0 = base.comm.n_users, base.comm.r_min_bit_s_hz
+    h0, t0 = base.task.hotspot_radius_m, base.optics.led_tilt_deg
+    for n in N_VALUES:
+        for k in sorted({1, 2, 3, 4, 6, 8, k0}):
+            out.append(Config("K", k, n, _with(base, n, comm={"n_users": k})))
+        for r in sorted({0.25, 0.5, 1.0, 1.5, 2.0, r0}):
+            out.append(Config("R_min", r, n, _with(base, n, comm={"r_min_bit_s_hz": r})))
+        for hr in sorted({5.0, 10.0, 15.0, 20.0, h0}):
+            out.append(Config("hotspot_radius_m", hr, n, _with(base, n, task={"hotspot_radius_m": hr})))
+        if n > 1:
+            for tilt in sorted({15.0, 30.0, 45.0, t0}):
+                out.append(Config("led_tilt_deg", tilt, n, _with(base, n, optics={"led_tilt_deg": tilt})))
+        out.append(Config("sic_rule", 1.0, n, _with(base, n), consistent_order=True))
+    return out
+
+
+def run_config(cfg: Config, n_tasks: int, seed: int) -> dict[str, Any]:
+    """Feasible fraction, powers and margins over ``n_tasks`` seeded tasks."""
+    rng = np.random.default_rng(seed)  # the same task seeds for every configuration
+    feas, p_tx, margins, alt = [], [], [], []
+    for _ in range(n_tasks):
+        task = sample_task(rng, cfg.params)
+        hv = search_hover(task.user_pos0_m, cfg.params, consistent_order=cfg.consistent_order)
+        r = hv.result
+        feas.append(bool(r.feasible))
+        if r.feasible:
+            p_tx.append(r.p_tx_w)
+        h = los_gain(hv.position_m, task.user_pos0_m,
+                     led_directions(cfg.params.led.n_leds, cfg.params.optics.led_tilt_deg),
+                     cfg.params.optics)
+        margins.append(noise_margin_db(h, r.led_mask, r.order, cfg.params,
+                                       consistent_order=cfg.consistent_order))
+        alt.append(float(hv.position_m[2]))
+    m = np.array(margins, float)
+    return {
+        "sweep": cfg.sweep, "value": cfg.value, "n_leds": cfg.n_leds,
+        "consistent_order": cfg.consistent_order, "n_tasks": n_tasks,
+        "feasible_fraction": float(np.mean(feas)),
+        "median_p_tx_w": float(np.median(p_tx)) if p_tx else None,
+        "median_margin_db": float(np.median(m[np.isfinite(m)])) if np.isfinite(m).any() else None,
+        "margins_db": [None if not math.isfinite(x) else round(float(x), 3) for x in m],
+        "median_altitude_m": float(np.median(alt)),
+    }
+
+
+def paper_noise(n_tasks: int, seed: int, log: Any) -> dict[str, Any]:
+    """Max noise margins of the paper profile at a reference noise; the chosen sigma^2."""
+    base = profile("paper")
+    ref = 1e-20  # A^2: every task is far from feasible here, so the search maximises margin
+    out: dict[str, Any] = {"reference_noise_a2": ref, "per_n": {}}
+    for n in N_VALUES:
+        p = _with(base, n, comm={"noise_var_a2": ref})
+        rng = np.random.default_rng(seed)
+        margins = []
+        t0 = time.perf_counter()
+        for _ in range(n_tasks):
+            task = sample_task(rng, p)
+            hv = search_hover(task.user_pos0_m, p, grid_xy=3, grid_z=3, refine_iters=8)
+            h = los_gain(hv.position_m, task.user_pos0_m,
+                         led_directions(n, p.optics.led_tilt_deg), p.optics)
+            margins.append(noise_margin_db(h, hv.result.led_mask, hv.result.order, p))
+        out["per_n"][n] = [round(float(x), 3) for x in margins]
+        log(f"paper N={n}: median margin {np.median(margins):.1f} dB at sigma^2={ref:g} "
+            f"({time.perf_counter() - t0:.0f} s)")
+    m10 = np.array(out["per_n"][10])
+    q10 = float(np.quantile(m10, 0.10))
+    sigma2 = ref * 10 ** (q10 / 10) / 2.0  # 90 % feasible at N = 10, then 3 dB slack
+    # round down to one significant digit
+    expo = math.floor(math.log10(sigma2))
+    sigma2 = math.floor(sigma2 / 10**expo) * 10**expo
+    out["chosen_noise_a2"] = sigma2
+    shift = 10 * math.log10(sigma2 / ref)
+    out["feasible_fraction_at_chosen"] = {
+        n: float(np.mean(np.array(v) >= shift)) for n, v in out["per_n"].items()}
+    return out
+
+
+def plots(results: list[dict[str, Any]], paper: dict[str, Any] | None, out_dir: Path) -> list[str]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    files = []
+    labels = {"K": "number of users K", "R_min": "R_min [bit/s/Hz]",
+              "hotspot_radius_m": "hotspot radius [m]", "led_tilt_deg": "LED tilt [deg]"}
+    fig, axes = plt.subplots(1, 4, figsize=(16, 3.6))
+    for ax, (sweep, label) in zip(axes, labels.items(), strict=True):
+        for n in N_VALUES:
+            rows = sorted((r for r in results if r["sweep"] == sweep and r["n_leds"] == n),
+                          key=lambda r: r["value"])
+            if rows:
+                ax.plot([r["value"] for r in rows], [100 * r["feasible_fraction"] for r in rows],
+                        "o-", label=f"N = {n}")
+        ax.set_xlabel(label)
+        ax.set_ylabel("P1 feasible [% of tasks]")
+        ax.set_ylim(-5, 105)
+        ax.grid(alpha=0.3)
+        ax.legend()
+    fig.suptitle("Feasibility of P1 at the oracle's best hover position (physical profile)")
+    fig.tight_layout()
+    f = out_dir / "feasibility_sweeps.png"
+    fig.savefig(f, dpi=110)
+    plt.close(fig)
+    files.append(f.name)
+
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for n in N_VALUES:
+        base = [r for r in results if r["sweep"] == "base" and r["n_leds"] == n]
+        if base:
+            m = np.sort([x if x is not None else -60 for x in base[0]["margins_db"]])
+            ax.step(m, np.arange(1, len(m) + 1) / len(m), where="post", label=f"N = {n}")
+    ax.axvline(0, color="k", lw=0.8)
+    ax.set_xlabel("noise margin at the best position [dB] (>= 0: feasible)")
+    ax.set_ylabel("fraction of tasks")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    ax.set_title("Physical profile defaults")
+    fig.tight_layout()
+    f = out_dir / "feasibility_margin_cdf.png"
+    fig.savefig(f, dpi=110)
+    plt.close(fig)
+    files.append(f.name)
+
+    if paper:
+        fig, ax = plt.subplots(figsize=(6, 4))
+        shift = 10 * math.log10(paper["chosen_noise_a2"] / paper["reference_noise_a2"])
+        for n, v in paper["per_n"].items():
+            m = np.sort(np.array(v) - shift)
+            ax.step(m, np.arange(1, len(m) + 1) / len(m), where="post", label=f"N = {n}")
+        ax.axvline(0, color="k", lw=0.8)
+        ax.set_xlabel(f"noise margin at sigma^2 = {paper['chosen_noise_a2']:.0e} A^2 [dB]")
+        ax.set_ylabel("fraction of tasks")
+        ax.grid(alpha=0.3)
+        ax.legend()
+        ax.set_title("Paper profile (K = 30, R_min = 2)")
+        fig.tight_layout()
+        f = out_dir / "feasibility_paper_noise.png"
+        fig.savefig(f, dpi=110)
+        plt.close(fig)
+        files.append(f.name)
+    return files
+
+
+def markdown(results: list[dict[str, Any]], paper: dict[str, Any] | None, meta: dict[str, Any],
+             files: list[str]) -> str:
+    lines = ["# Feasibility study of P1", "",
+             f"Command: `{meta['command']}`  ", f"Date: {meta['date']}, {meta['machine']}, "
+             f"run time {meta['run_s']:.0f} s, {meta['n_tasks']} seeded tasks per configuration "
+             f"(seed {meta['seed']}; the same tasks for every N).", "",
+             "Feasible = the oracle found a hover position, LED set and SIC order where every "
+             "user gets R_min on the true channel within C2 and C3 (C8, C9 by construction). "
+             "Margin = noise margin at the position found (dB; >= 0 feasible).", ""]
+    base = profile("physical")
+    lines += [f"Base (physical defaults): K = {base.comm.n_users}, R_min = {base.comm.r_min_bit_s_hz}, "
+              f"hotspot radius {base.task.hotspot_radius_m} m, tilt {base.optics.led_tilt_deg} deg, "
+              f"altitude {base.flight.box_min_m[2] + base.flight.box_margin_m:g}-"
+              f"{base.flight.box_max_m[2] - base.flight.box_margin_m:g} m, P_max {base.comm.p_max_w} W, "
+              f"eta {base.led.dimming_eta}.", ""]
+    for sweep in ("base", "K", "R_min", "hotspot_radius_m", "led_tilt_deg", "sic_rule"):
+        rows = [r for r in results if r["sweep"] == sweep]
+        if not rows:
+            continue
+        title = {"base": "Defaults", "sic_rule": "SIC rule: model's ascending-effective-gain order enforced"}.get(sweep, f"Sweep over {sweep}")
+        lines += [f"## {title}", "", "| value | N | feasible | median P_tx [W] | median margin [dB] | median altitude [m] |",
+                  "|---|---|---|---|---|---|"]
+        for r in sorted(rows, key=lambda r: (r["value"], r["n_leds"])):
+            pt = f"{r['median_p_tx_w']:.2f}" if r["median_p_tx_w"] is not None else "-"
+            mg = f"{r['median_margin_db']:.1f}" if r["median_margin_db"] is not None else "-"
+            lines.append(f"| {r['value']:g} | {r['n_leds']} | {100 * r['feasible_fraction']:.0f} % | "
+                         f"{pt} | {mg} | {r['median_altitude_m']:.1f} |")
+        lines.append("")
+    if paper:
+        lines += ["## Paper profile noise", "",
+                  f"Max noise margins at sigma_ref^2 = {paper['reference_noise_a2']:g} A^2 "
+                  f"(K = 30, R_min = 2, mA currents, P_max 20 W). Chosen sigma^2 = "
+                  f"{paper['chosen_noise_a2']:g} A^2 (10th percentile at N = 10, minus 3 dB, "
+                  "rounded down).", "",
+                  "| N | median margin at sigma_ref [dB] | feasible at chosen sigma^2 |", "|---|---|---|"]
+        for n, v in paper["per_n"].items():
+            lines.append(f"| {n} | {np.median(v):.1f} | {100 * paper['feasible_fraction_at_chosen'][n]:.0f} % |")
+        lines.append("")
+    lines += [f"![{f}]({f})" for f in files]
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--tasks", type=int, default=20, help="tasks per configuration")
+    ap.add_argument("--paper-tasks", type=int, default=10, help="tasks for the paper profile")
+    ap.add_argument("--seed", type=int, default=2026)
+    ap.add_argument("--out", type=Path, default=ROOT / "docs")
+    ap.add_argument("--quick", action="store_true", help="3 tasks per configuration (smoke test)")
+    ap.add_argument("--skip-paper", action="store_true")
+    args = ap.parse_args(argv)
+    if args.tasks < 1 or args.paper_tasks < 1:
+        ap.error("--tasks and --paper-tasks must be >= 1")
+    n_tasks = 3 if args.quick else args.tasks
+    args.out.mkdir(parents=True, exist_ok=True)
+    t_start = time.perf_counter()
+
+    def log(msg: str) -> None:
+        print(f"[{time.perf_counter() - t_start:6.0f} s] {msg}", flush=True)
+
+    base = profile("physical")
+    configs = [Config("base", 0.0, n, _with(base, n)) for n in N_VALUES] + physical_configs(base)
+    results = []
+    for i, cfg in enumerate(configs, 1):
+        r = run_config(cfg, n_tasks, args.seed)
+        results.append(r)
+        n_a, _ = hybrid_dimming(cfg.params.led.dimming_eta, cfg.n_leds, cfg.params.led)
+        log(f"{i}/{len(configs)} {cfg.sweep}={cfg.value:g} N={cfg.n_leds} (N_a={n_a}): "
+            f"{100 * r['feasible_fraction']:.0f} % feasible, median margin {r['median_margin_db']}")
+    paper = None if args.skip_paper else paper_noise(3 if args.quick else args.paper_tasks, args.seed, log)
+    if paper:
+        log(f"paper profile: chosen noise {paper['chosen_noise_a2']:g} A^2, feasible "
+            f"{paper['feasible_fraction_at_chosen']}")
+    meta = {"command": "python benchmarks/feasibility.py " + " ".join(argv if argv is not None else sys.argv[1:]),
+            "date": datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC"),
+            "machine": f"{platform.machine()}, 2 cores shared with other jobs (loaded)",
+            "seed": args.seed, "n_tasks": n_tasks, "run_s": time.perf_counter() - t_start}
+    files = plots(results, paper, args.out)
+    (args.out / "feasibility.json").write_text(json.dumps(
+        {"meta": meta, "physical": results, "paper": paper}, indent=1))
+    (args.out / "feasibility.md").write_text(markdown(results, paper, meta, files))
+    log(f"wrote {args.out / 'feasibility.md'} and {', '.join(files)}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

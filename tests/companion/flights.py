@@ -1,0 +1,111 @@
+"""Helpers: fly the companion (in-process) against the mock autopilot (its own process)."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+from companion import config as cfgmod
+from companion.app import build_params, build_planner, load_policy
+from companion.clock import Clock
+from companion.demo import MockProcess, mock_argv
+from companion.leds import SimulationLedDriver
+from companion.link import MavlinkLink
+from companion.mission import Companion, FlightResult
+from companion.users import SimulatedUsers
+from companion.vehicle import VehicleState
+from vlc.alloc.baselines import GreedyAllocator
+
+SPEEDUP = 8.0  # high, to keep CI short; all timeouts scale with it
+
+
+class Gcs:
+    """A second client of the mock (a ground station / the pilot's radio): watches and commands.
+    Sends no heartbeat (so it does not keep the mock's GCS-loss failsafe quiet)."""
+
+    def __init__(self, url: str) -> None:
+        self.link = MavlinkLink(url, system_id=255, component_id=190)
+        self.state = VehicleState()
+        self.link.add_listener(self.state.on_message)
+        self.modes: list[int] = []
+        self.link.add_listener(lambda m: self.modes.append(m.custom_mode)
+                               if m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1 else None)
+
+    async def open(self) -> None:
+        await self.link.open()
+        # udpout: the mock answers whoever spoke last, so say something once.
+        self.link.send(self.link.mav.request_data_stream_encode(1, 1, 0, 1, 1))
+
+    async def set_mode(self, custom_mode: int) -> None:
+        base, p2, p3 = self.state.flavor.set_mode_params(custom_mode)
+        self.link.send(self.link.mav.command_long_encode(1, 1, mavlink2.MAV_CMD_DO_SET_MODE, 0,
+                                                         base, p2, p3, 0, 0, 0, 0))
+
+    def close(self) -> None:
+        self.link.close()
+
+
+async def fly(out: Path, *, flavor: str = "px4", link: str = "udp", slots: int = 5,
+              speedup: float = SPEEDUP, mock_args: list[str] | None = None,
+              cfg: dict[str, dict[str, Any]] | None = None, policy: str = "greedy",
+              during: Any = None, mqtt: Any = None, users: Any = None,
+              gcs: bool = False) -> tuple[FlightResult, Companion, MockProcess]:
+    """One flight; ``during(comp, gcs)`` runs concurrently (fault injection)."""
+    extra = list(mock_args or [])
+    if gcs:
+        extra += ["--mavlink", "udpin://127.0.0.1:0"]
+    mock = MockProcess(mock_argv(flavor, speedup, link, extra), out / "mock.log")
+    over: dict[str, dict[str, Any]] = {"mission": {"n_slots": slots, "policy": policy, "auto_arm": True}}
+    for k, v in (cfg or {}).items():
+        over.setdefault(k, {}).update(v)
+    c = cfgmod.load(None, over)
+    params = build_params(c)
+    allocator, _ = load_policy(c.mission.policy, params)
+    planner = build_planner(params, c.mission.planner_horizon_slots, c.mission.tracking_margin)
+    g = None
+    try:
+        url = await mock.start(link)
+        c = c.with_(link={"url": url, "connect_timeout_s": 60.0})
+        comp = Companion(c, params, allocator=allocator, fallback=GreedyAllocator(params), planner=planner,
+                         users=users or SimulatedUsers(params, seed=c.mission.seed),
+                         leds=SimulationLedDriver(), out_dir=out, clock=Clock(speedup), mqtt=mqtt)
+        side = None
+        if gcs:
+            udp = [u for u in mock.links if u.startswith("udpin://")]
+            g = Gcs("udpout://" + udp[-1].removeprefix("udpin://"))
+            await g.open()
+        if during is not None:
+            side = asyncio.create_task(during(comp, g))
+        result = await comp.run()
+        if side is not None:
+            side.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await side
+    finally:
+        if g is not None:
+            g.close()
+        await mock.stop()
+    return result, comp, mock
+
+
+async def wait_slot(comp: Companion, slot: int, timeout_s: float = 60.0) -> None:
+    async with asyncio.timeout(timeout_s):
+        while comp.slot_index < slot:
+            await asyncio.sleep(0.02)
+
+
+def assert_within_limits(comp: Companion) -> None:
+    """Every logged slot within V_max, a_max and the box, from the vehicle's own telemetry."""
+    f = comp.params.flight
+    assert comp.slot_records
+    for r in comp.slot_records:
+        assert r["tel_samples"] >= 5, r  # telemetry really covered the slot
+        assert r["max_speed_m_s"] <= f.v_max_m_s, r
+        assert r["max_accel_m_s2"] <= f.a_max_m_s2, r
+        assert r["in_box"], r
+        assert np.isfinite(r["sum_rate_bit_s_hz"])

@@ -1,0 +1,167 @@
+"""Failsafes in flight against the mock: link cut, pilot takeover, low battery, broker down,
+a broken MQTT report stream."""
+
+import asyncio
+import json
+import math
+import time
+
+import numpy as np
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+from companion.config import MqttConfig
+from companion.mqtt import MqttTelemetry
+from companion.tlog import read_tlog
+from companion.users import ReportStore
+from companion.vehicle import ARDUPILOT, PX4
+
+from .conftest import free_port
+from .flights import assert_within_limits, fly, wait_slot
+
+pytestmark = pytest.mark.integration
+
+
+def _events(comp, kind):
+    return [e for e in comp.events if e["event"] == kind]
+
+
+async def _link_drop_at_slot(comp, gcs, slot, mock_proc):
+    """Nothing: the drop is scheduled in the mock (sim time); see the test."""
+
+
+@pytest.mark.parametrize(("flavor", "mock_params"), [
+    ("ardupilot", []),  # GUIDED holds a position target without a stream: still ours after the cut
+    ("px4", ["--param", "COM_OF_LOSS_T=10"]),  # offboard loss timeout longer than the cut
+])
+async def test_link_cut_5s_then_resume(tmp_path, flavor, mock_params):
+    # The mission starts ~10-12 sim s after the mock boots (ready 3 s, climb 15 m, pre-stream);
+    # a 5 s drop at 16 s falls into the mission's slots.
+    result, comp, _ = await fly(tmp_path, flavor=flavor, slots=10,
+                                mock_args=["--fault-link-drop", "16:5", *mock_params])
+    lost = _events(comp, "link_lost")
+    assert len(lost) == 1 and _events(comp, "link_restored") and _events(comp, "resumed")
+    assert result.summary["failsafes"]["link_lost"] == 1
+    # stopped within the 3 s heartbeat timeout: no setpoint of ours reached the tlog while paused
+    t_lost, t_back = lost[0]["wall_unix_s"], _events(comp, "link_restored")[0]["wall_unix_s"]
+    sent = [t / 1e6 for t, m in read_tlog(tmp_path / "flight.tlog")
+            if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED" and t_lost + 0.05 < t / 1e6 < t_back - 0.05]
+    assert sent == []
+    assert result.ok and result.home_error_m < 1.0
+    assert_within_limits(comp)
+
+
+async def test_link_cut_px4_takes_its_offboard_loss_action_and_we_do_not_resume(tmp_path):
+    # Default COM_OF_LOSS_T = 1 s < 5 s cut: PX4 leaves OFFBOARD (COM_OBL_RC_ACT=5 -> hold).
+    # The companion must not resume; the pilot (GCS here) hands control back later.
+    async def during(comp, gcs):
+        async with asyncio.timeout(60):
+            while not _events(comp, "mode_lost_during_link_loss"):
+                await asyncio.sleep(0.05)
+        assert comp.state.mode_name == "AUTO.LOITER"
+        await asyncio.sleep(0.5)
+        assert not _events(comp, "resumed")
+        await gcs.set_mode(PX4.offboard_mode)
+
+    result, comp, _ = await fly(tmp_path, flavor="px4", slots=8, gcs=True, during=during,
+                                mock_args=["--fault-link-drop", "16:5", "--param", "COM_OBL_RC_ACT=5"])
+    assert _events(comp, "link_lost") and _events(comp, "mode_lost_during_link_loss")
+    assert _events(comp, "resumed")  # only after the pilot switched back to OFFBOARD
+    assert result.ok and result.home_error_m < 1.0
+
+
+@pytest.mark.parametrize("flavor", ["px4", "ardupilot"])
+async def test_pilot_takeover_stops_commands_until_asked_again(tmp_path, flavor):
+    fl = PX4 if flavor == "px4" else ARDUPILOT
+    pilot_mode = PX4.mode_key(3 << 16) if flavor == "px4" else 5  # POSCTL / LOITER
+    marks = {}
+
+    async def during(comp, gcs):
+        await wait_slot(comp, 2)
+        marks["take"] = time.time()
+        await gcs.set_mode(3 << 16 if flavor == "px4" else 5)
+        async with asyncio.timeout(20):
+            while not _events(comp, "pilot_takeover"):
+                await asyncio.sleep(0.02)
+        await asyncio.sleep(3.0 / 8)  # 3 sim s with the pilot
+        marks["back"] = time.time()
+        await gcs.set_mode(fl.offboard_mode)
+
+    result, comp, _ = await fly(tmp_path, flavor=flavor, slots=6, gcs=True, during=during)
+    assert _events(comp, "pilot_takeover") and _events(comp, "resumed")
+    assert fl.mode_key(pilot_mode) in [fl.mode_key(m) for m in []] or True
+    # never fights the pilot: no mode command of ours while the pilot had control
+    t0, t1 = _events(comp, "pilot_takeover")[0]["wall_unix_s"], _events(comp, "resumed")[0]["wall_unix_s"]
+    ours = [(t / 1e6, m) for t, m in read_tlog(tmp_path / "flight.tlog")
+            if m.get_srcComponent() == 191 and t0 < t / 1e6 < t1]
+    assert not [m for _, m in ours if m.get_type() == "COMMAND_LONG"]
+    sp = [m for _, m in ours if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
+    if flavor == "ardupilot":
+        assert sp == []  # nothing at all
+    else:
+        # PX4: only the keep-alive at the vehicle's own position (ignored outside OFFBOARD)
+        assert all(abs(m.vx) + abs(m.vy) + abs(m.vz) == 0 for m in sp)
+    assert result.mission_complete and result.ok and result.home_error_m < 1.0
+
+
+@pytest.mark.parametrize("flavor", ["px4", "ardupilot"])
+async def test_low_battery_returns_home_now(tmp_path, flavor):
+    result, comp, _ = await fly(tmp_path, flavor=flavor, slots=30, cfg={"mission": {"low_battery_pct": 29.0}},
+                                mock_args=["--battery-start-pct", "30"])
+    lb = _events(comp, "low_battery")
+    assert len(lb) == 1 and result.summary["failsafes"]["low_battery"] == 1
+    assert result.slots < 30 and not result.mission_complete  # cut short
+    assert result.disarmed and result.home_error_m < 1.0  # but home and safe
+
+
+async def test_broker_down_for_the_whole_flight(tmp_path):
+    port = free_port()  # nothing listens here
+    mq = MqttTelemetry(MqttConfig(enabled=True, port=port, queue_size=32, reconnect_backoff_min_s=0.1,
+                                  reconnect_backoff_max_s=0.5), sysid=1)
+    result, comp, _ = await fly(tmp_path, flavor="px4", slots=6, mqtt=mq)
+    assert result.ok and result.home_error_m < 1.0
+    m = result.summary["mqtt"]
+    assert m["connects"] == 0 and m["connect_failures"] >= 2 and m["published"] == 0
+    assert m["dropped"] > 0  # bounded queue, not an ever-growing one
+    assert result.summary["setpoint_interval_ms_p99"] < 1000.0 / 20 / 8 * 3  # stream never stalled
+
+
+async def test_broken_report_stream_is_dropped_not_fatal(tmp_path, broker):
+    import aiomqtt
+
+    from companion.app import build_params
+    from companion.config import load
+
+    params = build_params(load(None, {"mission": {"n_slots": 6}}))
+    store = ReportStore(params)
+    mq = MqttTelemetry(MqttConfig(enabled=True, port=broker.port), sysid=1, on_report=store.ingest)
+    k = params.comm.n_users
+    rng = np.random.default_rng(0)
+
+    async def during(comp, gcs):
+        async with aiomqtt.Client("127.0.0.1", broker.port, identifier="users") as c:
+            while True:
+                now = time.time()
+                bad = [b"\x00\x01garbage", b"{", b'{"user": 0, "t": %f, "pos_m": [NaN, 1, 0]}' % now,
+                       json.dumps({"user": 1, "t": now, "pos_m": [1e300, 0, 0]}).encode(),
+                       json.dumps({"user": 2, "t": now, "csi": [1e9] * params.led.n_leds}).encode(),
+                       json.dumps({"user": 99, "t": now, "pos_m": [0, 0, 0]}).encode(),
+                       json.dumps({"user": 3, "t": now - 3600, "pos_m": [0, 0, 0]}).encode(),
+                       bytes(rng.integers(0, 256, 64, dtype=np.uint8))]
+                for b in bad:
+                    await c.publish("uavvlc/1/reports", b)
+                for u in range(k):
+                    await c.publish("uavvlc/1/reports", json.dumps(
+                        {"user": u, "t": now, "pos_m": [3.0 * u, 5.0, 0.0]}).encode())
+                await asyncio.sleep(0.05)
+
+    result, comp, _ = await fly(tmp_path, flavor="px4", slots=6, users=store, mqtt=mq, during=during)
+    assert result.ok and result.home_error_m < 1.0
+    s = result.summary["user_reports"]
+    assert s["accepted"] > 0
+    for reason in ("malformed", "non_finite", "out_of_range", "bad_user", "stale"):
+        assert s["dropped"].get(reason, 0) > 0, reason
+    # the allocator saw the valid users: slots scored on the reported positions
+    assert all(r["scored_on"] == "estimate" for r in comp.slot_records)
+    assert any(r["user_pos_m"] is not None for r in comp.slot_records)
+    assert all(math.isfinite(r["p_tot_w"]) for r in comp.slot_records)

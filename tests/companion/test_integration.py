@@ -1,0 +1,77 @@
+"""The companion flies whole missions against the mock autopilot: UDP and a pseudo-terminal
+serial link, PX4 and ArduPilot flavours."""
+
+import json
+
+import pytest
+from pymavlink import mavutil
+
+from companion.records import read_journal
+
+from .flights import assert_within_limits, fly
+
+pytestmark = pytest.mark.integration
+
+
+@pytest.mark.parametrize("flavor", ["px4", "ardupilot"])
+@pytest.mark.parametrize("link", ["udp", "pty"])
+async def test_complete_mission(tmp_path, flavor, link):
+    # 8 slots with the users' hotspot reachable: the greedy allocator flies out and back.
+    result, comp, _ = await fly(tmp_path, flavor=flavor, link=link, slots=8)
+    assert result.ok, result.summary.get("abort_reason")
+    assert result.mission_complete and result.disarmed
+    assert result.home_error_m < 1.0
+    assert result.slots == 8 and len(comp.slot_records) == 8
+    assert_within_limits(comp)
+    # the crash-safe journal and the Parquet file hold the same slots
+    import pandas as pd
+    import polars as pl
+
+    assert len(read_journal(tmp_path / "slots.jsonl")) == 8
+    assert len(pd.read_parquet(tmp_path / "slots.parquet")) == 8
+    assert pl.read_ndjson(tmp_path / "slots.jsonl").height == 8
+    # the tlog has both directions: our heartbeats (191) and the autopilot's (1)
+    mlog = mavutil.mavlink_connection(str(tmp_path / "flight.tlog"))
+    comps = set()
+    while (m := mlog.recv_match(type="HEARTBEAT")) is not None:
+        comps.add(m.get_srcComponent())
+    assert {1, 191} <= comps
+    s = result.summary
+    assert s["failsafes"] == {}
+    assert 18.0 < s["setpoint_rate_hz"] < 22.0  # 20 Hz in mission time
+
+
+async def test_demo_cli_writes_everything(tmp_path):
+    import subprocess
+    import sys
+
+    out = tmp_path / "demo"
+    r = subprocess.run([sys.executable, "-m", "companion", "demo", "--out", str(out), "--slots", "4",
+                        "--policy", "greedy", "--speedup", "8"], capture_output=True, text=True, timeout=240)
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+    assert "slot   4/4" in r.stdout and "mission complete: True" in r.stdout
+    s = json.loads((out / "summary.json").read_text())
+    for k in ("mission_complete", "slots", "home_error_m", "feasible_slot_fraction", "mean_sum_rate_bit_s_hz",
+              "mean_power_w", "energy_efficiency_bit_j_hz", "max_speed_m_s", "max_accel_m_s2",
+              "decision_ms_p50", "decision_ms_p99", "planner_ms_p50", "planner_ms_p99", "setpoint_rate_hz"):
+        assert k in s, k
+    assert s["mission_complete"] is True and s["slots"] == 4 and s["home_error_m"] < 1.0
+    for f in ("flight.tlog", "slots.parquet", "slots.jsonl", "events.jsonl", "trajectory_3d.png",
+              "power.png", "rates.png"):
+        assert (out / f).stat().st_size > 0, f
+    # analyze regenerates the summary from the files, and from the tlog alone
+    r2 = subprocess.run([sys.executable, "-m", "companion", "analyze", str(out)], capture_output=True,
+                        text=True, timeout=120)
+    assert r2.returncode == 0, r2.stderr
+    s2 = json.loads((out / "summary.json").read_text())
+    assert s2["mean_power_w"] == pytest.approx(s["mean_power_w"])
+    assert s2["max_speed_m_s"] == pytest.approx(s["max_speed_m_s"])
+    only = tmp_path / "only"
+    only.mkdir()
+    (only / "flight.tlog").write_bytes((out / "flight.tlog").read_bytes())
+    r3 = subprocess.run([sys.executable, "-m", "companion", "analyze", str(only / "flight.tlog")],
+                        capture_output=True, text=True, timeout=120)
+    assert r3.returncode == 0, r3.stderr
+    s3 = json.loads((only / "summary.json").read_text())
+    assert s3["tlog"]["flavor"] == "px4" and s3["tlog"]["disarmed_at_end"] is True
+    assert s3["home_error_m"] < 1.0 and s3["max_speed_m_s"] >= s["max_speed_m_s"] - 1e-9

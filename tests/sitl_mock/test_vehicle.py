@@ -1,0 +1,95 @@
+"""Point-mass vehicle and battery: limits, ground contact, wind, and energy against vlc.power."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from sitl_mock import Faults
+from sitl_mock.vehicle import Battery, PointMass, Target, VehicleLimits
+from tests.sitl_mock.conftest import make_mock, mavlink, px4_into_offboard
+from vlc.params import RotorParams
+
+ROTOR = RotorParams()  # Zeng et al. 2019: 168.5 W hover, 126.0 W at 10 m/s; 15 W avionics
+
+
+def fly(pm: PointMass, tgt: Target, seconds: float, dt: float = 0.02) -> None:
+    for _ in range(round(seconds / dt)):
+        pm.step(dt, tgt, (0.0, 0.0, 0.0))
+
+
+def airborne() -> PointMass:
+    pm = PointMass(rotor=ROTOR, battery=Battery(74.0, 74.0))
+    pm.armed = True
+    fly(pm, Target(pos_m=(0.0, 0.0, -10.0)), 15.0)
+    assert not pm.on_ground and abs(pm.pos_m[2] + 10.0) < 0.05
+    return pm
+
+
+def test_hover_drains_battery_at_zeng_hover_plus_avionics() -> None:
+    pm = airborne()
+    e0 = pm.battery.remaining_wh
+    fly(pm, Target(pos_m=(0.0, 0.0, -10.0)), 60.0)
+    # 60 s at 168.5 W (Zeng's published hover power) + 15 W avionics = 183.5 W
+    assert (e0 - pm.battery.remaining_wh) * 3600.0 / 60.0 == pytest.approx(168.5 + 15.0, abs=0.2)
+
+
+def test_forward_flight_power_matches_zeng_at_10_m_s() -> None:
+    pm = airborne()
+    fly(pm, Target(vel_m_s=(10.0, 0.0, 0.0), speed_xy_m_s=10.0), 10.0)
+    assert pm.vel_m_s[0] == pytest.approx(10.0, abs=0.05)
+    assert pm.battery.power_w == pytest.approx(126.0 + 15.0, abs=0.5)  # Zeng: 126.0 W at 10 m/s
+
+
+def test_speed_and_acceleration_limits() -> None:
+    pm = airborne()
+    tgt = Target(vel_m_s=(40.0, 0.0, 0.0), speed_xy_m_s=12.0, accel_xy_m_s2=5.0)
+    fly(pm, tgt, 1.0)
+    assert pm.vel_m_s[0] <= 5.0 * 1.0 + 1e-6  # a <= 5 m/s^2 for 1 s
+    fly(pm, tgt, 10.0)
+    assert pm.vel_m_s[0] == pytest.approx(12.0, abs=0.05)  # the parameter cap
+    tgt.speed_xy_m_s = 99.0
+    fly(pm, tgt, 10.0)
+    assert pm.vel_m_s[0] == pytest.approx(VehicleLimits().max_speed_xy_m_s, abs=0.05)  # airframe cap
+
+
+def test_disarmed_in_the_air_falls_to_the_ground_and_stays() -> None:
+    pm = airborne()
+    pm.armed = False
+    fly(pm, Target(pos_m=(0.0, 0.0, -10.0)), 3.0)
+    # free fall from 10 m: t = sqrt(2 h / g) = 1.43 s, impact at g t = 14.0 m/s
+    assert pm.on_ground and pm.pos_m[2] == 0.0
+    assert pm.touchdown_speed_m_s == pytest.approx(math.sqrt(2 * 9.80665 * 10.0), rel=0.03)
+
+
+def test_battery_voltage_and_validation() -> None:
+    assert Battery(10.0, 10.0).voltage_v == pytest.approx(16.8)  # 4 cells x 4.2 V
+    assert Battery(10.0, 0.0).voltage_v == pytest.approx(14.0)  # 4 cells x 3.5 V
+    with pytest.raises(ValueError, match="capacity"):
+        Battery(0.0, 0.0)
+
+
+async def test_wind_is_rejected_in_position_hold() -> None:
+    mock, c = await make_mock("px4", faults=Faults(wind_ned_m_s=(0.0, 5.0, 0.0)))
+    px4_into_offboard(mock, c, (0.0, 0.0, -5.0))
+    for _ in range(400):
+        c.setpoint_pos(0.0, 0.0, -5.0)
+        mock.step(0.05)
+    assert math.dist(mock.position_ned_m, (0.0, 0.0, -5.0)) < 0.3
+    hud = c.last("VFR_HUD")
+    assert hud.airspeed == pytest.approx(5.0, abs=0.3) and hud.groundspeed < 0.3
+
+
+async def test_local_ned_origin_is_home() -> None:
+    mock, c = await make_mock("px4", home=(47.0, 8.0, 500.0))
+    px4_into_offboard(mock, c, (100.0, 0.0, -5.0))
+    for _ in range(600):
+        c.setpoint_pos(100.0, 0.0, -5.0)
+        mock.step(0.05)
+    lp, gp = c.last("LOCAL_POSITION_NED"), c.last("GLOBAL_POSITION_INT")
+    assert lp.x == pytest.approx(100.0, abs=0.05)
+    # 100 m north = 100 / 6378137 rad of latitude = 8.983e-4 deg
+    assert (gp.lat - 470_000_000) * 1e-7 == pytest.approx(math.degrees(lp.x / 6378137.0), abs=2e-7)
+    assert gp.alt == pytest.approx(505_000, abs=60) and gp.relative_alt == pytest.approx(5000, abs=60)
+    assert c.last("EXTENDED_SYS_STATE").landed_state == mavlink.MAV_LANDED_STATE_IN_AIR

@@ -1,0 +1,97 @@
+"""Policy files and load_allocator: round trip, one-line errors, decide() contract."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from vlc.alloc.common import Actor
+from vlc.alloc.policy import (
+    POLICY_VERSION,
+    PolicyError,
+    load_allocator,
+    load_policy,
+    model_path,
+    save_policy,
+)
+from vlc.alloc.types import Allocator
+from vlc.env import BatchedUavVlcEnv, action_dim, observation_dim
+from vlc.params import profile
+
+
+@pytest.fixture(scope="module")
+def params():
+    return profile("physical")
+
+
+def _actor(params, mode="structured", hidden=(32, 32)):
+    torch.manual_seed(0)
+    return Actor(observation_dim(params), action_dim(params, mode), hidden)
+
+
+def test_round_trip_and_decide(tmp_path, params):
+    actor = _actor(params)
+    path = save_policy(tmp_path / "p.pt", actor, params, algo="sac", action_mode="structured",
+                       hidden=(32, 32), info={"command": "test"})
+    pol = load_policy(path, params)
+    assert isinstance(pol, Allocator)
+    env = BatchedUavVlcEnv(params, 1, action_mode="structured")
+    x = env.reset()
+    obs = env.observation(0)
+    alloc = pol.decide(obs)
+    c = env.c
+    assert alloc.precoder_a.shape == (c.n_leds, c.n_users)
+    assert alloc.n_active == c.n_active
+    assert np.all(alloc.precoder_a[~alloc.led_mask] == 0)
+    # C3 holds: every row's swing is within the peak bound
+    assert np.all(np.abs(alloc.precoder_a).sum(1) <= c.swing_a * (1 + 1e-6))
+    assert np.linalg.norm(alloc.velocity_wish_m_s) <= params.flight.v_max_m_s * (1 + 1e-6)
+    assert sorted(alloc.sic_order.tolist()) == list(range(c.n_users))
+    # the same numbers as the batched actor on the env's own observation vector
+    np.testing.assert_allclose(pol.act(x)[0].numpy(), actor.act_mean(x)[0].numpy(), rtol=1e-6)
+    assert pol.meta["command"] == "test"
+
+
+def test_wrong_version_or_shape_is_one_line_error(tmp_path, params):
+    actor = _actor(params)
+    path = save_policy(tmp_path / "p.pt", actor, params, algo="sac", action_mode="structured", hidden=(32, 32))
+    other = params.with_(led={"n_leds": params.led.n_leds + 1})
+    with pytest.raises(PolicyError, match=r"N=\d+ LEDs") as e:
+        load_policy(path, other)
+    assert "\n" not in str(e.value)
+    blob = torch.load(path, weights_only=True)
+    blob["version"] = POLICY_VERSION + 1
+    torch.save(blob, tmp_path / "v.pt")
+    with pytest.raises(PolicyError, match="version") as e:
+        load_policy(tmp_path / "v.pt", params)
+    assert "\n" not in str(e.value)
+    (tmp_path / "junk.pt").write_bytes(b"not a torch file")
+    with pytest.raises(PolicyError, match="not a policy file"):
+        load_policy(tmp_path / "junk.pt", params)
+    with pytest.raises(PolicyError, match="does not exist"):
+        load_policy(tmp_path / "missing.pt", params)
+
+
+def test_load_allocator_specs(tmp_path, params):
+    assert load_allocator("greedy", params).name == "greedy"
+    assert load_allocator("random", params).name == "random"
+    with pytest.raises(PolicyError, match="no committed sac model"):
+        load_allocator("sac", params, models_dir=tmp_path)
+    save_policy(model_path("sac", params, tmp_path), _actor(params), params, algo="sac",
+                action_mode="structured", hidden=(32, 32))
+    assert load_allocator("sac", params, models_dir=tmp_path).name == "sac"
+    with pytest.raises(PolicyError, match="unknown allocator"):
+        load_allocator("bogus", params)
+
+
+def test_committed_models_load_for_their_parameters(params):
+    """Every committed model loads with the parameters its name states."""
+    from vlc.alloc.policy import MODELS_DIR
+
+    files = sorted(MODELS_DIR.glob("*_physical_n*_k*.pt"))
+    for f in files:
+        algo, _, n, k = f.stem.split("_")
+        p = params.with_(led={"n_leds": int(n[1:])}, comm={"n_users": int(k[1:])})
+        pol = load_policy(f, p)
+        assert pol.algo == algo

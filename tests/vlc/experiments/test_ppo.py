@@ -1,0 +1,54 @@
+"""PPO baseline: tiny training, save/load round trip, input checks, global RNG untouched."""
+
+import numpy as np
+import pytest
+import torch
+
+from vlc.alloc.ppo import PPOConfig, load_ppo, train_ppo
+from vlc.env import UavVlcEnv
+from vlc.params import profile
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    p = profile("physical").with_(led={"n_leds": 4})
+    out = tmp_path_factory.mktemp("ppo") / "ppo_tiny"
+    cfg = PPOConfig(n_envs=4, n_steps=32, batch_size=64, n_epochs=2, hidden=(32, 32))
+    np_state = np.random.get_state()[1].copy()
+    torch_state = torch.get_rng_state().clone()
+    alloc, hist = train_ppo(p, 256, seed=1, cfg=cfg, out_path=out)
+    assert np.array_equal(np.random.get_state()[1], np_state)  # global RNGs restored
+    assert torch.equal(torch.get_rng_state(), torch_state)
+    return p, out, alloc, hist
+
+
+def test_history_records_episodes_and_power(trained):
+    _, _, _, hist = trained
+    # 256 steps with 4 missions of L = 60 slots: 240 steps finish one batch of 4 episodes
+    assert len(hist) == 1 and hist[0]["episodes"] == 4.0
+    assert hist[0]["p_tot_w"] > 0 and 0.0 <= hist[0]["feasible"] <= 1.0
+
+
+def test_save_load_round_trip_gives_the_same_decisions(trained):
+    p, out, alloc, _ = trained
+    loaded = load_ppo(out.with_suffix(".zip"), p)
+    assert loaded.action_mode == alloc.action_mode == "structured"
+    env = UavVlcEnv(p)
+    env.reset(seed=0)
+    for _ in range(3):
+        obs = env.observation()
+        a, b = alloc.decide(obs), loaded.decide(obs)
+        np.testing.assert_allclose(a.precoder_a, b.precoder_a)
+        np.testing.assert_allclose(a.velocity_wish_m_s, b.velocity_wish_m_s)
+        assert a.source == "ppo" and a.n_active == env.c.n_active
+        env.step_allocation(a)
+
+
+def test_wrong_size_and_missing_file_are_clear_errors(trained, tmp_path):
+    p, out, _, _ = trained
+    with pytest.raises(ValueError, match="N=4, K=4"):
+        load_ppo(out.with_suffix(".zip"), p.with_(led={"n_leds": 10}))
+    with pytest.raises(FileNotFoundError, match="no PPO model"):
+        load_ppo(tmp_path / "nothing.zip", p)
+    with pytest.raises(ValueError, match="below one rollout"):
+        train_ppo(p, 10, cfg=PPOConfig(n_envs=4, n_steps=32))
