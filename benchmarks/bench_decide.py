@@ -66,7 +66,7 @@ def main() -> None:
         "# decide() latency (batch 1, one core)", "",
         f"Command: `python benchmarks/bench_decide.py --profile {args.profile} --algo {args.algo} "
         f"--leds {' '.join(map(str, args.leds))} --n {args.n}`", "",
-        f"Date: {dt.datetime.now(dt.timezone.utc):%Y-%m-%d %H:%M} UTC; 2-core machine shared with other jobs "
+        f"Date: {dt.datetime.now(dt.UTC):%Y-%m-%d %H:%M} UTC; 2-core machine shared with other jobs "
         f"(loaded), torch {torch.__version__}, 1 thread. Goal: p99 <= 500 us for the whole decision.", "",
         "| N | K | action mode | weights | median [us] | p99 [us] | max [us] |", "|---:|---:|---|---|---:|---:|---:|",
     ]

@@ -64,7 +64,7 @@ def main() -> None:
         "# Batched environment throughput", "",
         f"Command: `python benchmarks/bench_env.py --profile {args.profile} --leds {args.leds} "
         f"--users {args.users} --batches {' '.join(map(str, args.batches))} --repeats {args.repeats}`", "",
-        f"Date: {dt.datetime.now(dt.timezone.utc):%Y-%m-%d %H:%M} UTC. Machine: {platform.machine()}, "
+        f"Date: {dt.datetime.now(dt.UTC):%Y-%m-%d %H:%M} UTC. Machine: {platform.machine()}, "
         f"2 cores shared with five other engineers' jobs (loaded), torch {torch.__version__}, "
         f"{args.threads} thread(s), glibc malloc tuning {'on' if tuned else 'off'}.", "",
         f"N = {args.leds} LEDs, K = {args.users} users, random actions, median of {args.repeats} runs "

@@ -175,20 +175,24 @@ async def run_one(speedup: float, window_s: float) -> dict[str, Any]:
 
 def write_doc(rows: list[dict[str, Any]], cmd: str) -> str:
     best = max((r["rtf"] for r in rows if r["sustained"]), default=0.0)
+    best_any = max((r["rtf"] for r in rows if r["rtf"] == r["rtf"]), default=0.0)
     one = next((r for r in rows if r["speedup"] == 1.0), None)
     lines = [
         f"Command: `{cmd}`  ",
         f"Date: {dt.datetime.now(dt.UTC):%Y-%m-%d %H:%M} UTC; machine: {os.cpu_count()} cores "
         f"({platform.processor() or platform.machine()}), shared with five other engineers' jobs "
-        "(loaded), Python {0}.".format(platform.python_version()),
+        f"(loaded: load average {os.getloadavg()[0]:.1f} at the end), Python {platform.python_version()}. "
+        "Mock and client are separate processes on the same 2 cores.",
         "",
         "| requested speedup | achieved RTF | still OFFBOARD | setpoints (sim Hz) | mock CPU (% of a core) | sustained |",
         "|---:|---:|:---:|---:|---:|:---:|",
     ]
     for r in rows:
         lines.append(f"| {r['speedup']:g} | {r['rtf']:.1f} | {'yes' if r['offboard'] else 'no'} | "
-                     f"{r['sp_rate_sim_hz']:.1f} | {r['cpu_pct']:.1f} | {'yes' if r['sustained'] else 'no'} |")
-    lines += ["", f"Highest sustained real-time factor: **{best:.0f}x** (goal >= 50x)."]
+                     f"{r['sp_rate_sim_hz']:.1f} | {r['cpu_pct']:.1f} | {'yes' if r['sustained'] else 'no'} "
+                     f"{r.get('note', '')}|")
+    lines += ["", f"Highest sustained real-time factor (OFFBOARD kept, >= 95 % of the request): "
+              f"**{best:.0f}x** (goal >= 50x); highest achieved factor at all: {best_any:.0f}x."]
     if one is not None:
         lines.append(f"CPU at 1x: **{one['cpu_pct']:.1f} %** of one core (goal < 10 %).")
     text = "\n".join(lines)
@@ -212,7 +216,11 @@ def main() -> int:
     rows = []
     for s in (float(x) for x in args.speedups.split(",")):
         window = max(args.window, 20.0) if s == 1.0 else args.window
-        r = asyncio.run(run_one(s, window))
+        try:
+            r = asyncio.run(run_one(s, window))
+        except (AssertionError, TimeoutError) as exc:  # record, go on
+            r = {"speedup": s, "rtf": float("nan"), "offboard": False, "cpu_pct": float("nan"),
+                 "sp_rate_sim_hz": float("nan"), "sustained": False, "note": str(exc)[:80]}
         print(f"speedup {s:g}: RTF {r['rtf']:.1f}, offboard {r['offboard']}, CPU {r['cpu_pct']:.1f} %, "
               f"setpoints {r['sp_rate_sim_hz']:.1f} Hz sim, sustained {r['sustained']}", flush=True)
         rows.append(r)

@@ -43,6 +43,7 @@ from vlc.env import sample_task  # noqa: E402
 from vlc.params import SystemParams, profile  # noqa: E402
 
 N_VALUES = (1, 10, 20)
+COLORS = {1: "tab:blue", 10: "tab:orange", 20: "tab:green"}
 
 
 @dataclass
@@ -155,7 +156,7 @@ def plots(results: list[dict[str, Any]], paper: dict[str, Any] | None, out_dir: 
                           key=lambda r: r["value"])
             if rows:
                 ax.plot([r["value"] for r in rows], [100 * r["feasible_fraction"] for r in rows],
-                        "o-", label=f"N = {n}")
+                        "o-", color=COLORS[n], label=f"N = {n}")
         ax.set_xlabel(label)
         ax.set_ylabel("P1 feasible [% of tasks]")
         ax.set_ylim(-5, 105)
@@ -173,7 +174,7 @@ def plots(results: list[dict[str, Any]], paper: dict[str, Any] | None, out_dir: 
         base = [r for r in results if r["sweep"] == "base" and r["n_leds"] == n]
         if base:
             m = np.sort([x if x is not None else -60 for x in base[0]["margins_db"]])
-            ax.step(m, np.arange(1, len(m) + 1) / len(m), where="post", label=f"N = {n}")
+            ax.step(m, np.arange(1, len(m) + 1) / len(m), where="post", color=COLORS[n], label=f"N = {n}")
     ax.axvline(0, color="k", lw=0.8)
     ax.set_xlabel("noise margin at the best position [dB] (>= 0: feasible)")
     ax.set_ylabel("fraction of tasks")
@@ -191,7 +192,7 @@ def plots(results: list[dict[str, Any]], paper: dict[str, Any] | None, out_dir: 
         shift = 10 * math.log10(paper["chosen_noise_a2"] / paper["reference_noise_a2"])
         for n, v in paper["per_n"].items():
             m = np.sort(np.array(v) - shift)
-            ax.step(m, np.arange(1, len(m) + 1) / len(m), where="post", label=f"N = {n}")
+            ax.step(m, np.arange(1, len(m) + 1) / len(m), where="post", color=COLORS[int(n)], label=f"N = {n}")
         ax.axvline(0, color="k", lw=0.8)
         ax.set_xlabel(f"noise margin at sigma^2 = {paper['chosen_noise_a2']:.0e} A^2 [dB]")
         ax.set_ylabel("fraction of tasks")
@@ -256,7 +257,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, default=ROOT / "docs")
     ap.add_argument("--quick", action="store_true", help="3 tasks per configuration (smoke test)")
     ap.add_argument("--skip-paper", action="store_true")
+    ap.add_argument("--replot", action="store_true",
+                    help="only redraw the plots and tables from <out>/feasibility.json")
     args = ap.parse_args(argv)
+    if args.replot:
+        data = json.loads((args.out / "feasibility.json").read_text())
+        files = plots(data["physical"], data["paper"], args.out)
+        (args.out / "feasibility.md").write_text(markdown(data["physical"], data["paper"], data["meta"], files))
+        print(f"redrew {args.out / 'feasibility.md'} and {', '.join(files)}")
+        return 0
     if args.tasks < 1 or args.paper_tasks < 1:
         ap.error("--tasks and --paper-tasks must be >= 1")
     n_tasks = 3 if args.quick else args.tasks

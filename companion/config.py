@@ -82,7 +82,7 @@ class MissionConfig:
     prestream_s: float = 1.5  # stream setpoints this long before asking for OFFBOARD/GUIDED
     slot_budget_ms: float = 300.0  # allocator budget per slot (mission ms); overrun -> greedy
     planner_horizon_slots: int = 20  # receding-horizon length of each solve (0 = whole mission)
-    tracking_margin: float = 0.8  # planner uses this fraction of V_max and a_max (tracking headroom)
+    tracking_margin: float = 0.7  # planner uses this fraction of V_max and a_max (tracking headroom)
     low_battery_pct: float = 20.0  # remaining capacity that triggers return-home
     home_tolerance_m: float = 1.0  # "back home" means within this of the launch point
     takeoff_timeout_s: float = 60.0

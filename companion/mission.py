@@ -275,7 +275,10 @@ class Companion:
         if self._low_battery:
             await self._return_and_land(result, rtl=True)
         else:
-            self.stream.target = HoldTarget(self.home_m)
+            # The last plan ends at home; if a failsafe left us elsewhere, glide home gently.
+            now = clock.now()
+            here = self.stream.target.at(now)[0] if self.stream.target is not None else st.pos_m
+            self.stream.target = RampTarget(here, self.home_m, 2.0, now)
             await self._settle_at_home()
             await self._return_and_land(result, rtl=False)
 
@@ -315,7 +318,7 @@ class Companion:
             await clock.sleep(cfg.mission.prestream_s)
             await self._enter_our_mode()
             await self._arm_until_ready(deadline)
-            climb = RampTarget(ground, [ground[0], ground[1], alt_m], 2.5, clock.now())
+            climb = RampTarget(ground, [ground[0], ground[1], alt_m], 3.0, clock.now())
             self.stream.target = climb
         else:
             self._expect_mode_change = True
@@ -380,6 +383,11 @@ class Companion:
                 if self._low_battery:
                     return
                 self._set_phase(Phase.MISSION)
+            if st.position_age_s() * clock.speedup > 0.5:
+                # Telemetry stopped (link trouble not yet confirmed by the heartbeat timeout):
+                # decide nothing on stale data; the current plan is flyable and goes home.
+                await self._wait_mission_time(0.1)
+                continue
             self.slot_index = slot
             t_slot = clock.now()
             vt0 = st.pos_time_s
@@ -408,12 +416,21 @@ class Companion:
         if slots_left > 1:
             if self.stream.target is not None and np.linalg.norm(self.stream.target.at(t_slot)[0] - pos) < 2.0:
                 start_pos, start_vel = self.stream.target.at(t_next)
+            elif self._paused or not self._link_ok:
+                start_pos, start_vel = pos, vel
             else:  # not tracking the reference (after a pause or a fault): start from telemetry
                 self.stream.target = BrakeTarget(pos, vel, 0.8 * self.params.flight.a_max_m_s2, t_slot)
                 start_pos, start_vel = self.stream.target.at(t_next)
+            acc_fn = getattr(self.stream.target, "acc_at", None)
+            start_acc = acc_fn(t_next) if acc_fn is not None else np.zeros(3)
+            f = self.params.flight
+            start_pos = np.clip(start_pos, f.box_min_m, f.box_max_m)  # planner needs a start in the box
             traj, planner_ms, plan_status = await self._plan(start_pos, start_vel, slots_left - 1,
-                                                             alloc.velocity_wish_m_s, deadline_s=t_next)
-            if traj is not None:
+                                                             alloc.velocity_wish_m_s, deadline_s=t_next,
+                                                             acc_m_s2=start_acc)
+            if self._paused or not self._link_ok:
+                pass  # the pilot or a link failsafe took over meanwhile: do not touch the stream
+            elif traj is not None:
                 self.stream.schedule(TrajectoryTarget(traj, t_next), t_next)
             elif self.stream.target is not None:
                 p_n, v_n = self.stream.target.at(t_next)
@@ -503,7 +520,7 @@ class Companion:
         return alloc, decision_ms, reason
 
     async def _plan(self, pos: np.ndarray, vel: np.ndarray, slots_left: int, wish: Any,
-                    deadline_s: float) -> tuple[Any, float, str]:
+                    deadline_s: float, acc_m_s2: Any = None) -> tuple[Any, float, str]:
         """Planner in its worker thread, bounded by ``deadline_s`` (mission time). A solve
         still running from an earlier slot makes this slot a failure ("busy"): never queue."""
         loop = asyncio.get_running_loop()
@@ -514,7 +531,8 @@ class Companion:
         else:
             self._plan_busy = True
             fut = loop.run_in_executor(self._plan_exec, lambda: self.planner.plan(
-                pos, vel, self.home_m, slots_left, wish_vel_m_s=np.asarray(wish, float)))
+                pos, vel, self.home_m, slots_left, wish_vel_m_s=np.asarray(wish, float),
+                acc_m_s2=acc_m_s2))
 
             def _done(_f: Any) -> None:
                 self._plan_busy = False
@@ -591,6 +609,22 @@ class Companion:
                 self._event("mission_complete_holding")
                 return
             self._set_phase(Phase.LANDING)
+            # Descend in our own mode to the landing approach height, then let the
+            # autopilot land (its LAND descends slowly; this saves most of the time).
+            approach = np.array([self.home_m[0], self.home_m[1], 2.5])
+            if st.pos_m[2] > approach[2] + 0.5:
+                self._expect_mode_change = False
+                now = clock.now()
+                ramp = RampTarget(self.home_m, approach, 3.0, now)
+                self.stream.start(ramp)
+                await self._wait_mission_time(ramp.duration_s)
+                with contextlib.suppress(LinkTimeout):
+                    await wait_for_condition(st, clock, lambda: st.pos_m[2] < approach[2] + 0.3, 10.0,
+                                             "the landing approach height")
+                self._expect_mode_change = True
+                self.stream.pause()
+                if not st.in_our_mode:  # the pilot took over during the descent: theirs now
+                    raise MissionAborted("pilot took over during the descent", st.mode_name)
             await ap.land()
         await wait_for_condition(st, clock, lambda: st.landed_state == mavlink2.MAV_LANDED_STATE_ON_GROUND
                                  or (st.pos_m[2] < 0.3 and not st.armed), 180.0, "landing")
@@ -612,7 +646,7 @@ class Companion:
         """Failsafe watchdog: every 0.1 mission s (and never slower than 20 Hz wall)."""
         st, cfg = self.state, self.cfg
         assert st is not None
-        active = (Phase.TO_START, Phase.MISSION, Phase.PAUSED)
+        active = (Phase.TO_START, Phase.MISSION, Phase.PAUSED, Phase.LANDING)
         reconnect: asyncio.Task[None] | None = None
         while True:
             await asyncio.sleep(min(0.05, self.clock.wall(0.1)))
@@ -647,7 +681,7 @@ class Companion:
                 elif st.in_our_mode and self._paused:
                     self._paused = False
                     self._resume()
-            if (self.phase in active and not self._low_battery and math.isfinite(st.battery_pct)
+            if (self.phase in active[:3] and not self._low_battery and math.isfinite(st.battery_pct)
                     and st.battery_pct <= cfg.mission.low_battery_pct):
                 self._low_battery = True
                 self._event("low_battery", failsafe=True, battery_pct=st.battery_pct)

@@ -98,7 +98,8 @@ def parse_report(payload: bytes, *, n_users: int, n_leds: int, now_unix_s: float
     csi = _vector(d.get("csi"), n_leds, "csi")
     if pos is None and csi is None:
         raise ReportError("malformed", "neither pos_m nor csi")
-    if pos is not None and (np.linalg.norm(pos[:2]) > max_range_m or not -50.0 <= pos[2] <= 500.0):
+    if pos is not None and (np.max(np.abs(pos[:2])) > max_range_m or np.hypot(pos[0], pos[1]) > max_range_m
+                            or not -50.0 <= pos[2] <= 500.0):
         raise ReportError("out_of_range", f"pos_m={pos.tolist()}")
     if csi is not None and (np.any(csi < 0) or np.any(csi > max_csi)):
         raise ReportError("out_of_range", "csi outside [0, max_csi]")

@@ -119,6 +119,7 @@ class VehicleState:
     home_set: bool = False
     home_enu_m: np.ndarray = field(default_factory=lambda: np.zeros(3))
     last_heartbeat_monotonic: float = 0.0
+    last_position_monotonic: float = 0.0
     heartbeats: int = 0
     mode_changes: int = 0
     statustext: deque[str] = field(default_factory=lambda: deque(maxlen=50))
@@ -169,6 +170,7 @@ class VehicleState:
             self.pos_m = ned_to_enu([m.x, m.y, m.z])
             self.vel_m_s = ned_to_enu([m.vx, m.vy, m.vz])
             self.pos_time_s = m.time_boot_ms / 1000.0
+            self.last_position_monotonic = time.monotonic()
             self.history.append(TelemetrySample(self.pos_time_s, self.pos_m, self.vel_m_s))
             self.position_event.set()
         elif t == "HOME_POSITION":
@@ -218,6 +220,12 @@ class VehicleState:
         if self.flavor is None or self.custom_mode < 0:
             return "?"
         return self.flavor.mode_name(self.custom_mode)
+
+    def position_age_s(self) -> float:
+        """Wall seconds since the last LOCAL_POSITION_NED (inf before the first)."""
+        if self.last_position_monotonic == 0.0:
+            return float("inf")
+        return time.monotonic() - self.last_position_monotonic
 
     def heartbeat_age_s(self) -> float:
         """Wall seconds since the last autopilot heartbeat (inf before the first)."""

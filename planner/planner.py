@@ -11,7 +11,7 @@ import numpy as np
 
 from planner.config import PlannerConfig
 from planner.errors import PlannerError
-from planner.problem import INF, INFEASIBLE_STATUSES, NGH, NGS, NST, NXS, Problem
+from planner.problem import INF, INFEASIBLE_STATUSES, Problem
 from planner.reach import rule_terms, surely_reachable, surely_unreachable
 from planner.trajectory import Trajectory
 
@@ -60,6 +60,7 @@ class _Warm:
     lam_x: np.ndarray
     lam_g: np.ndarray
     slots_left: int
+    compact: bool
 
 
 class Planner:
@@ -147,12 +148,18 @@ class Planner:
         try:
             return self._solve(NORMAL, q0, v0, home, slots, wv, wq, a_prev, 0.0, None)
         except PlannerError as err:
-            if err.status not in INFEASIBLE_STATUSES or (sure and slots <= H):
+            # Only a problem proven feasible beforehand counts as a solver failure; in the
+            # band between the two reachability tests (or under the receding rule) a failed
+            # solve means "no flyable way home found", and the fastest return is flown.
+            if sure and slots <= H:
                 raise
+            if err.status not in INFEASIBLE_STATUSES:
+                log.info("planner solve failed in the unsure band (%s)", err.status)
             total_ms = float(err.stats.get("solve_ms", 0.0))
             reason = "home_unreachable" if slots <= H else "receding_rule_infeasible"
             log.info("planner problem infeasible (%s, %s): fastest return", err.status, reason)
-            return self._solve(FASTEST, q0, v0, home, slots, None, None, a_prev, total_ms, reason)
+            return self._solve(FASTEST, q0, v0, home, slots, None, None, a_prev, total_ms, reason,
+                               float(err.stats.get("cpu_ms", 0.0)))
 
     # ------------------------------------------------------------------ internals
     def _one_slot(self, q0: np.ndarray, v0: np.ndarray, home: np.ndarray) -> Trajectory | None:
@@ -178,9 +185,10 @@ class Planner:
                           solver="closed_form", reaches_home=True)
 
     def _bounds(self, mode: str, q0: np.ndarray, v0: np.ndarray, home: np.ndarray, slots: int,
-                wv: np.ndarray | None, wq: np.ndarray | None, a_prev: np.ndarray | None
-                ) -> dict[str, np.ndarray]:
-        cfg, lay = self.config, self.problem.lay
+                wv: np.ndarray | None, wq: np.ndarray | None, a_prev: np.ndarray | None,
+                prob: Problem) -> dict[str, np.ndarray]:
+        cfg, lay = self.config, prob.lay
+        gap_rows_fixed = prob.solver_name != "ipopt"
         H = lay.H
         M = min(slots, H)
         receding = mode == NORMAL and slots > H
@@ -200,10 +208,16 @@ class Planner:
         # (at home, at rest) and the gap-closing rows of slots M..H-1 are switched off, so
         # node M is free of the tail. (In the stopping modes the fixed tail also satisfies
         # those rows, which is what fatrop, whose gap rows are always equalities, needs.)
-        lbx[ai[M]] = ubx[ai[M]] = 0.0
-        lbx[dai[M:]] = ubx[dai[M:]] = 0.0
-        for idx, val in ((qi[M + 1:], home), (vi[M + 1:], 0.0), (ai[M + 1:], 0.0)):
-            lbx[idx] = ubx[idx] = val
+        # For fatrop (used only when node M is at rest at home) the tail is left to the gap
+        # rows instead: a(M) = 0 and no change of acceleration determine it, non-redundantly.
+        if ai is not None and dai is not None:
+            lbx[ai[M]] = ubx[ai[M]] = 0.0
+            lbx[dai[M:]] = ubx[dai[M:]] = 0.0
+        if not gap_rows_fixed:
+            lbx[qi[M + 1:]] = ubx[qi[M + 1:]] = home
+            lbx[vi[M + 1:]] = ubx[vi[M + 1:]] = 0.0
+            if ai is not None:
+                lbx[ai[M + 1:]] = ubx[ai[M + 1:]] = 0.0
         if mode == NORMAL and not receding:
             lbx[qi[M]] = ubx[qi[M]] = home  # C: q(L) = home, exactly
             if cfg.stop_at_home:
@@ -212,20 +226,21 @@ class Planner:
         # --- bounds on the constraint rows ------------------------------------------
         lbg = np.full(lay.ng, -INF)
         ubg = np.full(lay.ng, INF)
-        G = NGS * H
-        gs = lbg[:G].reshape(H, NGS), ubg[:G].reshape(H, NGS)
-        gs[0][:M, :NXS] = 0.0  # gap-closing (C4 and its velocity/acceleration rows)
-        gs[1][:M, :NXS] = 0.0
-        gs[1][1:M + 1, 9] = v2  # C7 at nodes 1..M (node 0 is the current state; node H below)
-        gs[1][:M, 10] = a2  # C6 on slots 0..M-1
-        gs[0][1:M, 11:14] = lo  # C5 between nodes (control points of slots 1..M-1)
-        gs[1][1:M, 11:14] = hi
+        G = lay.ngs * H
+        gs = lbg[:G].reshape(H, lay.ngs), ubg[:G].reshape(H, lay.ngs)
+        n_gap = H if gap_rows_fixed else M
+        gs[0][:n_gap, lay.gap] = 0.0  # gap-closing (C4 and the v, a updates)
+        gs[1][:n_gap, lay.gap] = 0.0
+        gs[1][1:M + 1, lay.r_speed] = v2  # C7 at nodes 1..M (node 0 is the current state)
+        gs[1][:M, lay.r_accel] = a2  # C6 on slots 0..M-1
+        gs[0][1:M, lay.r_ctrl] = lo  # C5 between nodes (control points of slots 1..M-1)
+        gs[1][1:M, lay.r_ctrl] = hi
         c_p = 0.0
         if M == H:
             ubg[G] = v2  # C7 at node H
         if receding:
             r = slots - H
-            m, cap, c_p, dist = rule_terms(r, cfg)
+            _m, cap, c_p, dist = rule_terms(r, cfg)
             ubg[G] = cap**2
             if dist > 0:
                 lbg[G + 1: G + 4] = lo
@@ -268,20 +283,33 @@ class Planner:
         return {"lbx": lbx, "ubx": ubx, "lbg": lbg, "ubg": ubg, "p": p, "M": np.array(M),
                 "receding": np.array(receding)}
 
-    def _initial_guess(self, q0: np.ndarray, v0: np.ndarray, home: np.ndarray, slots: int
-                       ) -> np.ndarray:
-        lay, H = self.problem.lay, self.problem.H
+    def _initial_guess(self, q0: np.ndarray, v0: np.ndarray, home: np.ndarray, slots: int,
+                       prob: Problem) -> np.ndarray:
+        """Cold start: the straight line to home at constant speed (at most 0.9 V_max)."""
+        lay, H, cfg = prob.lay, prob.H, self.config
         M = min(slots, H)
         x = np.zeros(lay.nx)
         frac = np.minimum(np.arange(H + 1) / M, 1.0)[:, None]
-        qs = q0[None, :] + frac * (home - q0)[None, :]
-        x[lay.q_idx()] = qs
-        x[lay.v_idx()[0]] = v0
+        x[lay.q_idx()] = q0[None, :] + frac * (home - q0)[None, :]
+        vel = (home - q0) / (M * cfg.slot_s)
+        sp = float(np.linalg.norm(vel))
+        if sp > 0.9 * cfg.v_max_m_s:
+            vel *= 0.9 * cfg.v_max_m_s / sp
+        v = np.zeros((H + 1, 3))
+        v[1:M] = vel
+        v[0] = v0
+        a = np.zeros((H + 1, 3))
+        a[:M] = np.diff(v[: M + 1], axis=0) / cfg.slot_s
+        x[lay.v_idx()] = v
+        ai, dai = lay.a_idx(), lay.da_idx()
+        if ai is not None and dai is not None:
+            x[ai] = a
+            x[dai] = np.diff(a, axis=0)
         return x
 
-    def _shifted_warm(self, slots: int) -> _Warm | None:
+    def _shifted_warm(self, slots: int, prob: Problem) -> _Warm | None:
         w = self._warm
-        if w is None or slots > w.slots_left:
+        if w is None or slots > w.slots_left or w.compact != prob.lay.compact:
             return None
         H = self.problem.H
         s = min(w.slots_left - slots, H)
@@ -296,27 +324,30 @@ class Planner:
             new = ext[np.minimum(np.arange(H + 1) + s, H)]
             return np.concatenate([new[:H].ravel(), new[H, :nlast]])
 
+        lay = prob.lay
+
         def shift_g(vec: np.ndarray) -> np.ndarray:
-            body = vec[: NGS * H].reshape(H, NGS)
+            body = vec[: lay.ngs * H].reshape(H, lay.ngs)
             new = np.zeros_like(body)
             new[: H - s] = body[s:]
-            return np.concatenate([new.ravel(), vec[NGS * H:]])
+            return np.concatenate([new.ravel(), vec[lay.ngs * H:]])
 
-        return _Warm(shift(w.x, NST, NXS), shift(w.lam_x, NST, NXS), shift_g(w.lam_g), slots)
+        return _Warm(shift(w.x, lay.nst, lay.nlast), shift(w.lam_x, lay.nst, lay.nlast),
+                     shift_g(w.lam_g), slots, lay.compact)
 
     def _solve(self, mode: str, q0: np.ndarray, v0: np.ndarray, home: np.ndarray, slots: int,
                wv: np.ndarray | None, wq: np.ndarray | None, a_prev: np.ndarray | None,
-               prior_ms: float, reason: str | None) -> Trajectory:
+               prior_ms: float, reason: str | None, prior_cpu_ms: float = 0.0) -> Trajectory:
         cfg, prob = self.config, self.problem
-        b = self._bounds(mode, q0, v0, home, slots, wv, wq, a_prev)
-        M = int(b["M"])
+        M = min(slots, prob.H)
         if prob.solver_name != "ipopt" and M < prob.H and not (
                 mode == NORMAL and cfg.stop_at_home):
             # a free last node with an idle tail: fatrop's gap rows cannot be switched off
             if self._fallback is None:
                 self._fallback = Problem(cfg, cfg.horizon_slots, "ipopt")
             prob = self._fallback
-        warm = self._shifted_warm(slots)
+        b = self._bounds(mode, q0, v0, home, slots, wv, wq, a_prev, prob)
+        warm = self._shifted_warm(slots, prob)
         args: dict[str, Any] = {k: b[k] for k in ("lbx", "ubx", "lbg", "ubg", "p")}
         if warm is not None:
             x0 = warm.x.copy()
@@ -327,7 +358,7 @@ class Planner:
                 args.update(lam_x0=warm.lam_x, lam_g0=warm.lam_g)
             solver = prob.solver(cfg.warm_duals)
         else:
-            args["x0"] = self._initial_guess(q0, v0, home, slots)
+            args["x0"] = self._initial_guess(q0, v0, home, slots, prob)
             solver = prob.solver(False)
         sol = solver(**args)
         stats = dict(solver.stats())
@@ -335,6 +366,7 @@ class Planner:
         if prob.solver_name != "ipopt":
             status = "Solve_Succeeded" if stats.get("success") else f"{prob.solver_name}_{status}"
         solve_ms = prior_ms + 1e3 * float(stats.get("t_wall_total", 0.0))
+        cpu_ms = prior_cpu_ms + 1e3 * float(stats.get("t_proc_total", 0.0))
         stats["solve_ms"] = solve_ms
         stats["mode"] = mode
         stats["solver"] = prob.solver_name
@@ -344,27 +376,33 @@ class Planner:
             log.debug("%s failed (%s); retrying with ipopt", prob.solver_name, status)
             if self._fallback is None:
                 self._fallback = Problem(cfg, cfg.horizon_slots, "ipopt")
-            args_ip = {k: args[k] for k in ("lbx", "ubx", "lbg", "ubg", "p", "x0")}
-            fb = self._fallback.solver(False)
+            prob = self._fallback
+            b = self._bounds(mode, q0, v0, home, slots, wv, wq, a_prev, prob)
+            args_ip = {k: b[k] for k in ("lbx", "ubx", "lbg", "ubg", "p")}
+            args_ip["x0"] = self._initial_guess(q0, v0, home, slots, prob)
+            fb = prob.solver(False)
             sol = fb(**args_ip)
             stats = dict(fb.stats())
             status = str(stats.get("return_status", "unknown"))
             solve_ms += 1e3 * float(stats.get("t_wall_total", 0.0))
+            cpu_ms += 1e3 * float(stats.get("t_proc_total", 0.0))
             stats.update(solve_ms=solve_ms, mode=mode, fallback="ipopt", solver="ipopt")
+        stats["cpu_ms"] = cpu_ms
         if not stats.get("success", False):
             self._warm = None
             raise PlannerError(status, stats)
         x = np.asarray(sol["x"]).ravel()
         self._warm = _Warm(x, np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_g"]).ravel(),
-                           slots)
+                           slots, prob.lay.compact)
         traj = self._trajectory(x, mode, q0, v0, home, slots, M, bool(b["receding"]), status,
-                                solve_ms, stats, reason)
+                                solve_ms, stats, reason, prob)
         return traj
 
     def _trajectory(self, x: np.ndarray, mode: str, q0: np.ndarray, v0: np.ndarray,
                     home: np.ndarray, slots: int, M: int, receding: bool, status: str,
-                    solve_ms: float, stats: dict[str, Any], reason: str | None) -> Trajectory:
-        cfg, lay = self.config, self.problem.lay
+                    solve_ms: float, stats: dict[str, Any], reason: str | None,
+                    prob: Problem) -> Trajectory:
+        cfg, lay = self.config, prob.lay
         tau = cfg.slot_s
         q = x[lay.q_idx()[: M + 1]].copy()
         v = x[lay.v_idx()[: M + 1]].copy()
@@ -384,7 +422,8 @@ class Planner:
         return Trajectory(
             t_s=tau * np.arange(M + 1, dtype=float), pos_m=q, vel_m_s=v, acc_m_s2=acc,
             fastest_return=mode == FASTEST, status=status if reason is None else f"fastest_return:{reason}",
-            solve_ms=solve_ms, iterations=int(stats.get("iter_count", 0)),
+            solve_ms=solve_ms, cpu_ms=float(stats.get("cpu_ms", 0.0)),
+            iterations=int(stats.get("iter_count", 0)),
             solver=str(stats.get("solver", self.problem.solver_name)), reaches_home=reaches,
             stats=stats,
         )
@@ -412,7 +451,7 @@ class Planner:
         if c5 > tol:
             out.append(f"C5 exceeded by {c5:.3g} m")
         if receding:
-            m, cap, c_p, dist = rule_terms(slots - M, cfg)
+            _m, cap, c_p, dist = rule_terms(slots - M, cfg)
             p = q[M] + c_p * v[M]
             if np.linalg.norm(v[M]) > cap + tol or np.linalg.norm(p - home) > dist + tol \
                     or np.any(p < lo - tol) or np.any(p > hi + tol):

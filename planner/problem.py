@@ -39,23 +39,59 @@ INFEASIBLE_STATUSES = frozenset({"Infeasible_Problem_Detected", "Restoration_Fai
 
 @dataclass(frozen=True)
 class Layout:
-    """Index arithmetic of the decision vector, the constraints and the parameters."""
+    """Index arithmetic of the decision vector, the constraints and the parameters.
+
+    ``compact=False`` (stage-wise OCP for fatrop): per stage x = (q, v, a), u = da, rows
+    [9 gap, |v|^2, |a|^2, control point (3)]. ``compact=True`` (for IPOPT): per node only
+    (q, v); rows per slot [C4 (3), |v(k+1) - v(k)|^2 / tau^2, |v(k)|^2, control point (3)];
+    half the variables and a third fewer rows for the same problem.
+    """
 
     H: int
+    compact: bool = False
+
+    @property
+    def nst(self) -> int:
+        """Variables per stage k < H."""
+        return 6 if self.compact else NST
+
+    @property
+    def nlast(self) -> int:
+        """Variables of stage H."""
+        return 6 if self.compact else NXS
+
+    @property
+    def ngs(self) -> int:
+        """Constraint rows per stage k < H."""
+        return 8 if self.compact else NGS
+
+    @property
+    def gap(self) -> slice:
+        """Equality rows of a stage (C4, and for the stage layout v and a updates)."""
+        return slice(0, 3) if self.compact else slice(0, NXS)
+
+    @property
+    def r_speed(self) -> int:
+        return 4 if self.compact else 9
+
+    @property
+    def r_accel(self) -> int:
+        return 3 if self.compact else 10
+
+    @property
+    def r_ctrl(self) -> slice:
+        return slice(5, 8) if self.compact else slice(11, 14)
 
     @property
     def nx(self) -> int:
-        return NST * self.H + NXS
+        return self.nst * self.H + self.nlast
 
     @property
     def ng(self) -> int:
-        return NGS * self.H + NGH
+        return self.ngs * self.H + NGH
 
     def x_off(self, k: int) -> int:
-        return NST * k
-
-    def g_off(self, k: int) -> int:
-        return NGS * k
+        return self.nst * k
 
     # parameter vector: home(3) c_p(1) a_prev(3) w_a0(1) | wv,vw per slot (4H) |
     # wq,qw per node (4(H+1)) | we per node (H+1) | wj per slot (H)
@@ -86,16 +122,19 @@ class Layout:
     def v_idx(self) -> np.ndarray:
         return self.q_idx() + 3
 
-    def a_idx(self) -> np.ndarray:
-        return self.q_idx() + 6
+    def a_idx(self) -> np.ndarray | None:
+        """[H+1, 3] indices of a_l (stage layout only)."""
+        return None if self.compact else self.q_idx() + 6
 
-    def da_idx(self) -> np.ndarray:
-        """[H, 3] indices of u_k in x."""
-        return self.q_idx()[: self.H] + 9
+    def da_idx(self) -> np.ndarray | None:
+        """[H, 3] indices of u_k (stage layout only)."""
+        return None if self.compact else self.q_idx()[: self.H] + 9
 
 
-def build_nlp(cfg: PlannerConfig, H: int) -> tuple[dict[str, Any], Layout]:
+def build_nlp(cfg: PlannerConfig, H: int, compact: bool = False) -> tuple[dict[str, Any], Layout]:
     """Symbolic NLP {x, p, f, g} for horizon H (SX, stage-wise ordered)."""
+    if compact:
+        return build_compact_nlp(cfg, H)
     lay = Layout(H)
     tau = cfg.slot_s
     x = ca.SX.sym("x", lay.nx)
@@ -152,6 +191,57 @@ def build_nlp(cfg: PlannerConfig, H: int) -> tuple[dict[str, Any], Layout]:
     return {"x": x, "p": p, "f": f, "g": ca.vertcat(*g)}, lay
 
 
+def build_compact_nlp(cfg: PlannerConfig, H: int) -> tuple[dict[str, Any], Layout]:
+    """The same problem on node variables (q, v) only: a(l) = (v(l+1) - v(l)) / tau."""
+    lay = Layout(H, compact=True)
+    tau = cfg.slot_s
+    x = ca.SX.sym("x", lay.nx)
+    p = ca.SX.sym("p", lay.np_)
+
+    # --- variables -------------------------------------------------------------------
+    def q(k: int) -> ca.SX:
+        return x[lay.x_off(k): lay.x_off(k) + 3]
+
+    def v(k: int) -> ca.SX:
+        return x[lay.x_off(k) + 3: lay.x_off(k) + 6]
+
+    def a(k: int) -> ca.SX:
+        return (v(k + 1) - v(k)) / tau
+
+    home = p[0:3]
+    c_p = p[3]
+
+    # --- objective (term by term as in build_nlp) -------------------------------------
+    inv_v2 = 1.0 / cfg.v_max_m_s**2
+    inv_q2 = 1.0 / (cfg.v_max_m_s * tau) ** 2
+    inv_a2 = 1.0 / cfg.a_max_m_s2**2
+    inv_ph = 1.0 / hover_power_w(cfg.rotor)
+    f = p[7] * ca.sumsqr(a(0) - p[4:7]) * inv_a2
+    for k in range(H):
+        o = lay.p_vel + 4 * k
+        f += p[o] * ca.sumsqr(0.5 * (v(k) + v(k + 1)) - p[o + 1: o + 4]) * inv_v2
+        if k + 2 <= H:
+            f += p[lay.p_jerk + k] * ca.sumsqr(a(k + 1) - a(k)) * inv_a2
+    for k in range(H + 1):
+        o = lay.p_pos + 4 * k
+        f += p[o] * ca.sumsqr(q(k) - p[o + 1: o + 4]) * inv_q2
+        vh2 = v(k)[0] ** 2 + v(k)[1] ** 2
+        f += p[lay.p_energy + k] * smooth_power_w(vh2, cfg.rotor, cfg.energy_eps_m_s, ca.sqrt) * inv_ph
+
+    # --- dynamics and path constraints, slot by slot -------------------------------------
+    g = []
+    for k in range(H):
+        g.append(q(k + 1) - q(k) - 0.5 * tau * (v(k) + v(k + 1)))  # C4
+        g.append(ca.sumsqr(a(k)))  # C6
+        g.append(ca.sumsqr(v(k)))  # C7
+        g.append(q(k) + 0.5 * tau * v(k))  # C5 between nodes
+    stop_pt = q(H) + c_p * v(H)
+    g.append(ca.sumsqr(v(H)))
+    g.append(stop_pt)
+    g.append(ca.sumsqr(stop_pt - home))
+    return {"x": x, "p": p, "f": f, "g": ca.vertcat(*g)}, lay
+
+
 def ipopt_options(cfg: PlannerConfig, warm: bool) -> dict[str, Any]:
     """IPOPT options: quiet, tight constraint tolerance, warm start with primal and dual values."""
     o: dict[str, Any] = {
@@ -184,7 +274,7 @@ FATROP_WARM: dict[str, Any] = {"mu_init": 1e-3, "bound_push": 1e-4, "bound_frac"
 
 def fatrop_options(cfg: PlannerConfig, H: int, warm: bool) -> dict[str, Any]:
     """fatrop through nlpsol with the stage structure given explicitly (manual detection)."""
-    fo: dict[str, Any] = {"print_level": 0, "tol": cfg.tol, "max_iter": cfg.max_iter}
+    fo: dict[str, Any] = {"print_level": 0, "tol": cfg.tol, "max_iter": cfg.fatrop_max_iter}
     if warm:  # fatrop takes a primal initial guess only (no multipliers through nlpsol)
         fo.update(FATROP_WARM)
     return {
@@ -207,7 +297,7 @@ class Problem:
         self.cfg = cfg
         self.H = H
         self.solver_name = solver or cfg.solver
-        nlp, self.lay = build_nlp(cfg, H)
+        nlp, self.lay = build_nlp(cfg, H, compact=self.solver_name == "ipopt" and cfg.ipopt_compact)
         self._nlp = nlp
         self._solvers: dict[bool, Any] = {}
         self._g_fun = ca.Function("g", [nlp["x"], nlp["p"]], [nlp["g"]])

@@ -56,7 +56,7 @@ def _in_box(p: np.ndarray, cfg: PlannerConfig, tol: float) -> bool:
 def rule_holds(q: np.ndarray, v: np.ndarray, home: np.ndarray, r: int, cfg: PlannerConfig,
                tol: float = 1e-9) -> bool:
     """True if the terminal rule holds at (q, v) [3], [3] with r slots to go (r >= 1)."""
-    m, cap, c_p, dist = rule_terms(r, cfg)
+    _m, cap, c_p, dist = rule_terms(r, cfg)
     if np.linalg.norm(v) > cap + tol:
         return False
     p = q + c_p * v
@@ -83,21 +83,25 @@ def surely_unreachable(q0: np.ndarray, v0: np.ndarray, home: np.ndarray, slots: 
                        cfg: PlannerConfig, tol: float = 1e-9) -> bool:
     """Necessary test failed: home cannot be reached in ``slots`` slots whatever is flown.
 
-    Node speeds obey s_0 = |v0|, s_j <= min(|v0| + j a tau, V) (and <= (slots - j) a tau,
-    s_slots = 0 when stopping), so no flight covers more than tau (s_0/2 + sum s_j + s_n/2).
+    Along e = (home - q0) / |home - q0| the node velocities u_j obey u_0.e = v0.e,
+    u_j.e <= min(v0.e + j a tau, V) (and <= (slots - j) a tau, u_slots = 0 when stopping),
+    so no flight gets further along e than tau (u_0.e/2 + sum_j u_j.e + u_slots.e/2).
     """
-    s0 = float(np.linalg.norm(v0))
     at = cfg.a_max_m_s2 * cfg.slot_s
-    if cfg.stop_at_home and s0 > slots * at + tol:
+    if cfg.stop_at_home and float(np.linalg.norm(v0)) > slots * at + tol:
         return True
+    d = home - q0
+    dist = float(np.linalg.norm(d))
+    if dist <= tol:
+        return False
+    s0 = float(v0 @ d) / dist
     j = np.arange(slots + 1, dtype=float)
     s = np.minimum(s0 + j * at, cfg.v_max_m_s)
-    s[0] = s0
     if cfg.stop_at_home:
         s = np.minimum(s, (slots - j) * at)
-        s[0] = s0
+    s[0] = s0
     reach = cfg.slot_s * (0.5 * s[0] + s[1:slots].sum() + 0.5 * s[slots])
-    return float(np.linalg.norm(home - q0)) > reach + tol
+    return dist > reach + tol
 
 
 def continuation(q: np.ndarray, v: np.ndarray, home: np.ndarray, r: int,

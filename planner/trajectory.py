@@ -21,7 +21,8 @@ class Trajectory:
 
     fastest_return: home is not reachable in the slots left, this is the fastest flyable
     return instead. status: solver status or planner status. solve_ms: solver wall time
-    (CasADi's own timer), summed over the solves this plan needed.
+    (CasADi's own timer), summed over the solves this plan needed; cpu_ms the same as
+    process CPU time (what the solve costs on an otherwise idle core).
     """
 
     t_s: np.ndarray
@@ -31,6 +32,7 @@ class Trajectory:
     fastest_return: bool = False
     status: str = "Solve_Succeeded"
     solve_ms: float = 0.0
+    cpu_ms: float = 0.0
     iterations: int = 0
     solver: str = "ipopt"
     reaches_home: bool = False

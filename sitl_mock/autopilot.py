@@ -42,6 +42,7 @@ from sitl_mock.parameters import ParamError, ParamTable
 from sitl_mock.vehicle import Battery, PointMass, Target, VehicleLimits
 
 log = logging.getLogger(__name__)
+client_log = logging.getLogger("sitl_mock.clients")  # one line when a client appears or is lost
 
 EARTH_RADIUS_M = 6378137.0
 SIGNING_EPOCH_S = 1420070400  # 2015-01-01, the MAVLink signing timestamp origin
@@ -315,6 +316,8 @@ class MockAutopilot:
         self._last_cmd: dict[tuple[int, int, int], tuple[tuple[float, ...], float, int]] = {}
         self._ap_timesync_next = 0.0
         self.on_mode_change: Callable[[Mode], None] | None = None
+        self._builders = self._make_builders()
+        self._peers_checked_t = 0.0
 
     # ------------------------------------------------------------------ lifecycle
     async def __aenter__(self) -> MockAutopilot:
@@ -417,7 +420,7 @@ class MockAutopilot:
         min_sleep = 0.002
         while True:
             target = sim0 + (loop.time() - wall0) * speed
-            if target - self._t > 2.0:  # stalled (loaded machine): do not burst, re-anchor
+            if target - self._t > max(2.0, 0.25 * speed):  # stalled > 0.25 s wall: re-anchor, no burst
                 wall0, sim0 = loop.time(), self._t
                 target = self._t
             n = 0
@@ -481,6 +484,7 @@ class MockAutopilot:
             self._broadcast(self._msg_home())  # both send HOME_POSITION once the origin is set
             if self.flavor is Flavor.ARDUPILOT:
                 self._broadcast(self._msg_origin())
+        self._check_battery()  # also on the ground: a critical battery blocks arming
         if not self.armed:
             return
         v = self.vehicle
@@ -510,7 +514,6 @@ class MockAutopilot:
                     self._px4_failsafe({1: 5, 2: 3, 3: 4, 5: 6, 6: 7}.get(act, 5))
                 else:
                     self._set_mode(mode_by_name(self.flavor, "LAND" if act == 5 else "RTL"))
-        self._check_battery()
         self._check_fence()
 
     def _px4_failsafe(self, action: int) -> None:
@@ -531,7 +534,7 @@ class MockAutopilot:
             names = {1: "Low battery level", 2: "Critical battery level", 3: "Emergency battery level"}
             self.statustext(4 if level == 1 else 2, names[level])
             act = int(self.params["COM_LOW_BAT_ACT"])
-            if self.vehicle.on_ground:
+            if self.vehicle.on_ground or not self.armed:
                 return
             if level >= 2 and act in (1, 3) and not (act == 3 and level == 3):
                 self._set_mode(mode_by_name(self.flavor, "AUTO.RTL"))
@@ -547,7 +550,7 @@ class MockAutopilot:
             self._battery_level = level
             self.statustext(2, f"Battery 1 is {'critical' if level == 2 else 'low'} {self.vehicle.battery.voltage_v:.2f}V used {self.vehicle.battery.consumed_mah:.0f} mAh")
             act = int(self.params["BATT_FS_CRT_ACT" if level == 2 else "BATT_FS_LOW_ACT"])
-            if self.vehicle.on_ground or act == 0:
+            if self.vehicle.on_ground or not self.armed or act == 0:
                 return
             self._set_mode(mode_by_name(self.flavor, "LAND" if act == 1 else "RTL"))
 
@@ -836,7 +839,7 @@ class MockAutopilot:
             self.counters["rx_packets"] += 1
             if peer.sysid == 0 or peer.lost:
                 peer.sysid, peer.compid = msg.get_srcSystem(), msg.get_srcComponent()
-                log.info("client %d/%d %s on %s", peer.sysid, peer.compid,
+                client_log.info("client %d/%d %s on %s", peer.sysid, peer.compid,
                          "back" if peer.lost else "appeared", link.url)
                 peer.lost = False
             try:
@@ -1053,9 +1056,7 @@ class MockAutopilot:
             if offset:
                 pos = (pos[0] + v.pos_m[0], pos[1] + v.pos_m[1], pos[2] + v.pos_m[2])
         if use_vel:
-            vel = rot(msg.vx, msg.vy, msg.vz) if body and frame != mavlink.MAV_FRAME_BODY_NED else (msg.vx, msg.vy, msg.vz)
-            if frame == mavlink.MAV_FRAME_BODY_NED:
-                vel = rot(msg.vx, msg.vy, msg.vz)
+            vel = rot(msg.vx, msg.vy, msg.vz) if body else (msg.vx, msg.vy, msg.vz)
         if use_acc:
             acc = rot(msg.afx, msg.afy, msg.afz) if body else (msg.afx, msg.afy, msg.afz)
         sp = Setpoint(pos, vel, acc, msg.yaw if use_yaw else None,
@@ -1218,7 +1219,10 @@ class MockAutopilot:
                 m = cache[msg_id]
                 if m is not None:
                     ls.mav.send(m)
-            self._check_peers(ls)
+        if t - self._peers_checked_t >= 1.0:
+            self._peers_checked_t = t
+            for ls in self._links:
+                self._check_peers(ls)
         if self.flavor is Flavor.ARDUPILOT and t >= self._ap_timesync_next and self._links:
             self._ap_timesync_next = t + 10.0
             self._broadcast(mavlink.MAVLink_timesync_message(tc1=0, ts1=int(t * 1e9)))
@@ -1228,10 +1232,13 @@ class MockAutopilot:
         for peer in ls.peers.values():
             if not peer.lost and peer.sysid and now - peer.last_wall > CLIENT_LOST_WALL_S:
                 peer.lost = True
-                log.info("client %d/%d lost on %s", peer.sysid, peer.compid, ls.link.url)
+                client_log.info("client %d/%d lost on %s", peer.sysid, peer.compid, ls.link.url)
 
     # ------------------------------------------------------------------ message builders
     def _build_fn(self, msg_id: int) -> Callable[[], Any] | None:
+        return self._builders.get(msg_id)
+
+    def _make_builders(self) -> dict[int, Callable[[], Any]]:
         return {
             0: self._msg_heartbeat, 1: self._msg_sys_status, 2: self._msg_system_time,
             24: self._msg_gps_raw, 30: self._msg_attitude, 31: self._msg_attitude_q,
@@ -1239,7 +1246,7 @@ class MockAutopilot:
             74: self._msg_vfr_hud, 85: lambda: self._msg_position_target(None),
             147: self._msg_battery, 148: self._msg_autopilot_version, 242: self._msg_home,
             245: self._msg_ext_state,
-        }.get(msg_id)
+        }
 
     def _build(self, msg_id: int, streaming: bool = False) -> Any:
         fn = self._build_fn(msg_id)

@@ -176,6 +176,11 @@ def run(args: argparse.Namespace) -> int:
     from sitl_mock.parameters import ParamError
     from sitl_mock.transport import LinkError
 
+    clients = logging.getLogger("sitl_mock.clients")
+    if clients.getEffectiveLevel() > logging.INFO:
+        clients.setLevel(logging.INFO)  # "client appeared / lost" lines are always shown
+    if not logging.getLogger().handlers:
+        logging.basicConfig(level=logging.WARNING, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     try:
         return asyncio.run(_serve(args))
     except (MockError, ParamError, LinkError) as exc:

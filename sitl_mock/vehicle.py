@@ -125,6 +125,7 @@ class PointMass:
     armed: bool = False
     touchdown_speed_m_s: float = 0.0
     _vel_int: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    _power_cache: dict[float, float] = field(default_factory=dict, repr=False)
 
     @property
     def altitude_m(self) -> float:
@@ -132,7 +133,19 @@ class PointMass:
         return -self.pos_m[2]
 
     def hover_power_w(self) -> float:
-        return float(propulsion_power_w(0.0, self.rotor))
+        return self.propulsion_w(0.0)
+
+    def propulsion_w(self, airspeed_xy_m_s: float) -> float:
+        """``vlc.power.propulsion_power_w`` [W], memoised on the speed rounded to 1 mm/s
+        (the power changes by < 0.01 W over that step; a numpy call per physics step would
+        cost more than the rest of the physics)."""
+        key = round(airspeed_xy_m_s, 3)
+        p = self._power_cache.get(key)
+        if p is None:
+            if len(self._power_cache) > 20000:
+                self._power_cache.clear()
+            p = self._power_cache[key] = float(propulsion_power_w(key, self.rotor))
+        return p
 
     def step(self, dt_s: float, target: Target | None, wind_ned_m_s: tuple[float, float, float]) -> None:
         """Advance ``dt_s`` seconds towards ``target`` (None: motors off / idle)."""
@@ -240,7 +253,7 @@ class PointMass:
         power = self.rotor.avionics_power_w
         if self.armed and not self.on_ground:
             air_xy = math.hypot(self.vel_m_s[0] - wind_ned_m_s[0], self.vel_m_s[1] - wind_ned_m_s[1])
-            power += float(propulsion_power_w(air_xy, self.rotor))
+            power += self.propulsion_w(air_xy)
             power += self.rotor.aircraft_weight_n * max(0.0, -self.vel_m_s[2])
         elif self.armed:
             power += IDLE_POWER_FRACTION * self.hover_power_w()

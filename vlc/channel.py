@@ -91,9 +91,9 @@ def los_gain(uav_pos_m: Any, user_pos_m: Any, led_dirs: Any, optics: OpticsParam
     if xp is torch:
         like = next(a for a in (uav_pos_m, user_pos_m, led_dirs) if is_torch(a))
         dt = like.dtype if like.is_floating_point() else torch.get_default_dtype()
-        uav = torch.as_tensor(uav_pos_m, dtype=dt, device=like.device)
-        users = torch.as_tensor(user_pos_m, dtype=dt, device=like.device)
-        dirs = torch.as_tensor(led_dirs, dtype=dt, device=like.device)
+        uav: Any = torch.as_tensor(uav_pos_m, dtype=dt, device=like.device)
+        users: Any = torch.as_tensor(user_pos_m, dtype=dt, device=like.device)
+        dirs: Any = torch.as_tensor(led_dirs, dtype=dt, device=like.device)
     else:
         uav = np.asarray(uav_pos_m, dtype=float)
         users = np.asarray(user_pos_m, dtype=float)

@@ -134,16 +134,16 @@ def sinr(h_true: Any, precoder_a: Any, led_mask: Any, comm: CommParams, optics: 
         hb = h_true.expand(*batch, *h_true.shape[-2:])
         wb = w.expand(*batch, *w.shape[-2:])
         ob = order.expand(*batch, k)
-        h_s = torch.gather(hb, -2, ob[..., :, None].expand(*batch, k, hb.shape[-1]))
-        w_s = torch.gather(wb, -1, ob[..., None, :].expand(*batch, wb.shape[-2], k))
-        s = h_s @ (w_s * amp)  # [..., p, q]: stream of position q at the user of position p
-        sq = s * s
+        h_s: Any = torch.gather(hb, -2, ob[..., :, None].expand(*batch, k, hb.shape[-1]))
+        w_s: Any = torch.gather(wb, -1, ob[..., None, :].expand(*batch, wb.shape[-2], k))
+        s: Any = h_s @ (w_s * amp)  # [..., p, q]: stream of position q at the user of position p
+        sq: Any = s * s
         if not comm.sic_check:
-            sig = torch.diagonal(sq, dim1=-2, dim2=-1)
-            q_sorted = sig / ((sq * _upper(k, sq)).sum(-1) + noise)
+            sig: Any = torch.diagonal(sq, dim1=-2, dim2=-1)
+            q_sorted: Any = sig / ((sq * _upper(k, sq)).sum(-1) + noise)
         else:
-            after = sq.flip(-1).cumsum(-1).flip(-1) - sq  # [..., j, i]: sum_{l > i} sq[j, l]
-            t = sq / (after + noise)
+            after: Any = sq.flip(-1).cumsum(-1).flip(-1) - sq  # [..., j, i]: sum_{l > i} sq[j, l]
+            t: Any = sq / (after + noise)
             q_sorted = torch.where(_lower(k, sq.device), t, torch.inf).amin(dim=-2)
         return torch.empty_like(q_sorted).scatter_(-1, ob, q_sorted)
     batch = np.broadcast_shapes(h_true.shape[:-2], w.shape[:-2], order.shape[:-1])

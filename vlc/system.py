@@ -192,7 +192,7 @@ def evaluate_slot(h_true: Any, h_hat: Any, precoder_a: Any, led_mask: Any, i_dc_
     parts = [c1, c2, c3, c4, c5, c6, c7, c8, c9]
     shape = tuple(sum_rate.shape)
     if torch_mode:
-        viol = torch.stack([torch.broadcast_to(torch.as_tensor(c, dtype=dt, device=dev), shape)
+        viol: Any = torch.stack([torch.broadcast_to(torch.as_tensor(c, dtype=dt, device=dev), shape)
                             for c in parts], dim=-1)
     else:
         viol = np.stack([np.broadcast_to(np.asarray(c, dtype=float), shape) for c in parts], axis=-1)

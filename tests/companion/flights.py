@@ -99,13 +99,24 @@ async def wait_slot(comp: Companion, slot: int, timeout_s: float = 60.0) -> None
             await asyncio.sleep(0.02)
 
 
-def assert_within_limits(comp: Companion) -> None:
-    """Every logged slot within V_max, a_max and the box, from the vehicle's own telemetry."""
+def assert_within_limits(comp: Companion, gaps: int = 0, box_tol_m: float = 0.0) -> None:
+    """Every logged slot within V_max, a_max and the box, from the vehicle's own telemetry.
+    ``gaps``: slots allowed to lack telemetry (a cut link carries none); ``box_tol_m``: how
+    far outside the box a slot may be (after a link cut, see test_failsafes)."""
     f = comp.params.flight
     assert comp.slot_records
+    thin = [r for r in comp.slot_records if r["tel_samples"] < 5]
+    assert len(thin) <= gaps, thin
     for r in comp.slot_records:
-        assert r["tel_samples"] >= 5, r  # telemetry really covered the slot
+        if r in thin:
+            continue
         assert r["max_speed_m_s"] <= f.v_max_m_s, r
         assert r["max_accel_m_s2"] <= f.a_max_m_s2, r
-        assert r["in_box"], r
+        if box_tol_m == 0.0:
+            assert r["in_box"], r
+        else:
+            lo = np.asarray(f.box_min_m) - box_tol_m
+            hi = np.asarray(f.box_max_m) + box_tol_m
+            assert np.all(np.array([r["x_m"], r["y_m"], r["z_m"]]) >= lo), r
+            assert np.all(np.array([r["x_m"], r["y_m"], r["z_m"]]) <= hi), r
         assert np.isfinite(r["sum_rate_bit_s_hz"])

@@ -8,7 +8,6 @@ import time
 
 import numpy as np
 import pytest
-from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from companion.config import MqttConfig
 from companion.mqtt import MqttTelemetry
@@ -26,13 +25,9 @@ def _events(comp, kind):
     return [e for e in comp.events if e["event"] == kind]
 
 
-async def _link_drop_at_slot(comp, gcs, slot, mock_proc):
-    """Nothing: the drop is scheduled in the mock (sim time); see the test."""
-
-
 @pytest.mark.parametrize(("flavor", "mock_params"), [
     ("ardupilot", []),  # GUIDED holds a position target without a stream: still ours after the cut
-    ("px4", ["--param", "COM_OF_LOSS_T=10"]),  # offboard loss timeout longer than the cut
+    pytest.param("px4", ["--param", "COM_OF_LOSS_T=10"], marks=pytest.mark.slow),  # loss timeout > cut
 ])
 async def test_link_cut_5s_then_resume(tmp_path, flavor, mock_params):
     # The mission starts ~10-12 sim s after the mock boots (ready 3 s, climb 15 m, pre-stream);
@@ -48,7 +43,10 @@ async def test_link_cut_5s_then_resume(tmp_path, flavor, mock_params):
             if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED" and t_lost + 0.05 < t / 1e6 < t_back - 0.05]
     assert sent == []
     assert result.ok and result.home_error_m < 1.0
-    assert_within_limits(comp)
+    # The slot the cut began in has little telemetry. During the cut the autopilot keeps its
+    # last setpoint, velocity feed-forward included (PX4 with COM_OF_LOSS_T > cut), so it
+    # may drift up to v_ff / position gain (~1.5 m here) past it: box checked with 2 m slack.
+    assert_within_limits(comp, gaps=1, box_tol_m=2.0)
 
 
 async def test_link_cut_px4_takes_its_offboard_loss_action_and_we_do_not_resume(tmp_path):
@@ -70,10 +68,9 @@ async def test_link_cut_px4_takes_its_offboard_loss_action_and_we_do_not_resume(
     assert result.ok and result.home_error_m < 1.0
 
 
-@pytest.mark.parametrize("flavor", ["px4", "ardupilot"])
+@pytest.mark.parametrize("flavor", ["px4", pytest.param("ardupilot", marks=pytest.mark.slow)])
 async def test_pilot_takeover_stops_commands_until_asked_again(tmp_path, flavor):
     fl = PX4 if flavor == "px4" else ARDUPILOT
-    pilot_mode = PX4.mode_key(3 << 16) if flavor == "px4" else 5  # POSCTL / LOITER
     marks = {}
 
     async def during(comp, gcs):
@@ -89,7 +86,7 @@ async def test_pilot_takeover_stops_commands_until_asked_again(tmp_path, flavor)
 
     result, comp, _ = await fly(tmp_path, flavor=flavor, slots=6, gcs=True, during=during)
     assert _events(comp, "pilot_takeover") and _events(comp, "resumed")
-    assert fl.mode_key(pilot_mode) in [fl.mode_key(m) for m in []] or True
+    assert comp.state.mode_changes >= 2
     # never fights the pilot: no mode command of ours while the pilot had control
     t0, t1 = _events(comp, "pilot_takeover")[0]["wall_unix_s"], _events(comp, "resumed")[0]["wall_unix_s"]
     ours = [(t / 1e6, m) for t, m in read_tlog(tmp_path / "flight.tlog")
@@ -104,7 +101,7 @@ async def test_pilot_takeover_stops_commands_until_asked_again(tmp_path, flavor)
     assert result.mission_complete and result.ok and result.home_error_m < 1.0
 
 
-@pytest.mark.parametrize("flavor", ["px4", "ardupilot"])
+@pytest.mark.parametrize("flavor", [pytest.param("px4", marks=pytest.mark.slow), "ardupilot"])
 async def test_low_battery_returns_home_now(tmp_path, flavor):
     result, comp, _ = await fly(tmp_path, flavor=flavor, slots=30, cfg={"mission": {"low_battery_pct": 29.0}},
                                 mock_args=["--battery-start-pct", "30"])
@@ -118,7 +115,7 @@ async def test_broker_down_for_the_whole_flight(tmp_path):
     port = free_port()  # nothing listens here
     mq = MqttTelemetry(MqttConfig(enabled=True, port=port, queue_size=32, reconnect_backoff_min_s=0.1,
                                   reconnect_backoff_max_s=0.5), sysid=1)
-    result, comp, _ = await fly(tmp_path, flavor="px4", slots=6, mqtt=mq)
+    result, _comp, _ = await fly(tmp_path, flavor="px4", slots=6, mqtt=mq)
     assert result.ok and result.home_error_m < 1.0
     m = result.summary["mqtt"]
     assert m["connects"] == 0 and m["connect_failures"] >= 2 and m["published"] == 0

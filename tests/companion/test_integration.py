@@ -60,7 +60,7 @@ async def test_demo_cli_writes_everything(tmp_path):
               "power.png", "rates.png"):
         assert (out / f).stat().st_size > 0, f
     # analyze regenerates the summary from the files, and from the tlog alone
-    r2 = subprocess.run([sys.executable, "-m", "companion", "analyze", str(out)], capture_output=True,
+    r2 = subprocess.run([sys.executable, "-m", "companion", "analyze", str(out), "--no-plots"], capture_output=True,
                         text=True, timeout=120)
     assert r2.returncode == 0, r2.stderr
     s2 = json.loads((out / "summary.json").read_text())
@@ -69,7 +69,7 @@ async def test_demo_cli_writes_everything(tmp_path):
     only = tmp_path / "only"
     only.mkdir()
     (only / "flight.tlog").write_bytes((out / "flight.tlog").read_bytes())
-    r3 = subprocess.run([sys.executable, "-m", "companion", "analyze", str(only / "flight.tlog")],
+    r3 = subprocess.run([sys.executable, "-m", "companion", "analyze", str(only / "flight.tlog"), "--no-plots"],
                         capture_output=True, text=True, timeout=120)
     assert r3.returncode == 0, r3.stderr
     s3 = json.loads((only / "summary.json").read_text())

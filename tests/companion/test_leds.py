@@ -8,8 +8,15 @@ import numpy as np
 import pytest
 
 from companion.errors import LedError
-from companion.leds import (LedCommand, NullLedDriver, SerialLedDriver, SimulationLedDriver,
-                            crc16_ccitt, decode_frame, encode_frame)
+from companion.leds import (
+    LedCommand,
+    NullLedDriver,
+    SerialLedDriver,
+    SimulationLedDriver,
+    crc16_ccitt,
+    decode_frame,
+    encode_frame,
+)
 
 
 def test_crc_check_value():

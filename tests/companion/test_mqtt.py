@@ -47,11 +47,11 @@ async def test_state_slot_and_retained_status(broker):
     assert topics["uavvlc/7/status"] == b"online"
     assert topics["uavvlc/7/state"]["pos_enu_m"] == [1.0, 2.0, 15.0]
     assert topics["uavvlc/7/slot"]["sum_rate_bit_s_hz"] is None  # NaN is not valid JSON: sent as null
-    t, p, retain = await _retained(broker.port, "uavvlc/7/status")
+    _t, p, retain = await _retained(broker.port, "uavvlc/7/status")
     assert p == b"online" and retain
     await tel.close()
     task.cancel()
-    t, p, retain = await _retained(broker.port, "uavvlc/7/status")
+    _t, p, retain = await _retained(broker.port, "uavvlc/7/status")
     assert p == b"offline" and retain
 
 

@@ -5,10 +5,9 @@ import json
 import numpy as np
 import pytest
 
-from vlc.params import profile
-
 from companion.errors import ReportError
 from companion.users import ReportStore, SimulatedUsers, parse_report
+from vlc.params import profile
 
 NOW = 1_800_000_000.0
 KW = {"n_users": 4, "n_leds": 10, "now_unix_s": NOW, "max_age_s": 3.0, "max_range_m": 1000.0, "max_csi": 1e-2}

@@ -71,7 +71,7 @@ def test_minimum_time_return_is_the_unique_bang_coast_bang():
     # 52 m = 3 + 8 + 10 + 10 + 10 + 8 + 3: the only flight home in 7 slots (D(7) = 52).
     cfg = PlannerConfig.from_params(PHYS)
     home = np.asarray(cfg.home_m)
-    q0, v0 = home - [52.0, 0.0, 0.0], np.zeros(3)
+    q0, v0 = home - np.array([52.0, 0.0, 0.0]), np.zeros(3)
     traj = Planner(cfg).plan(q0, v0, home, 7, wish_vel_m_s=[0.0, 5.0, 0.0])
     check_trajectory(traj, cfg, q0, v0)
     assert not traj.fastest_return and traj.reaches_home
@@ -83,7 +83,7 @@ def test_infeasible_return_gives_the_fastest_flyable_return():
     # Same 52 m with 6 slots: at most D(6) = 42 m when stopping -> unreachable.
     cfg = PlannerConfig.from_params(PHYS)
     home = np.asarray(cfg.home_m)
-    q0, v0 = home - [52.0, 0.0, 0.0], np.zeros(3)
+    q0, v0 = home - np.array([52.0, 0.0, 0.0]), np.zeros(3)
     assert surely_unreachable(q0, v0, home, 6, cfg)
     traj = Planner(cfg).plan(q0, v0, home, 6, wish_vel_m_s=[0.0, -8.0, 0.0])
     check_trajectory(traj, cfg, q0, v0)
@@ -101,7 +101,7 @@ def test_fastest_return_when_moving_away_too_fast():
     # farthest it can get towards home is less than the distance -> fastest return.
     cfg = PlannerConfig.from_params(PHYS)
     home = np.asarray(cfg.home_m)
-    q0, v0 = home + [20.0, 0.0, 0.0], np.array([10.0, 0.0, 0.0])
+    q0, v0 = home + np.array([20.0, 0.0, 0.0]), np.array([10.0, 0.0, 0.0])
     traj = Planner(cfg).plan(q0, v0, home, 3)
     check_trajectory(traj, cfg, q0, v0)
     assert traj.fastest_return

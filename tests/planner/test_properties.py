@@ -82,13 +82,13 @@ _settings = dict(deadline=None, suppress_health_check=[HealthCheck.too_slow, Hea
                  derandomize=True)
 
 
-@settings(max_examples=150, **_settings)
+@settings(max_examples=300, **_settings)
 @given(instances())
 def test_every_constraint_holds(inst):
     _check(inst, stop=True)
 
 
-@settings(max_examples=60, **_settings)
+@settings(max_examples=100, **_settings)
 @given(instances())
 def test_every_constraint_holds_without_stop(inst):
     _check(inst, stop=False)

@@ -8,8 +8,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from planner import PlannerConfig
-from planner.reach import (continuation, max_distance_m, rule_holds, surely_reachable,
-                           surely_unreachable)
+from planner.reach import (
+    continuation,
+    max_distance_m,
+    rule_holds,
+    surely_reachable,
+    surely_unreachable,
+)
 from tests.planner.helpers import check_flight_home
 from vlc.params import profile
 
@@ -71,5 +76,5 @@ def test_reachable_from_rest_exactly_at_d():
 @pytest.mark.parametrize("r", [1, 2, 3, 10])
 def test_continuation_from_rest_at_home_stays(r):
     home = np.asarray(CFG.home_m)
-    qc, vc = continuation(home, np.zeros(3), home, r, CFG)
+    qc, _ = continuation(home, np.zeros(3), home, r, CFG)
     np.testing.assert_array_equal(qc, np.repeat(home[None], r + 1, 0))

@@ -29,6 +29,17 @@ def test_fatrop_finds_the_ipopt_solution(seed):
     np.testing.assert_allclose(b.vel_m_s[1], a.vel_m_s[1], atol=1e-3)
 
 
+def test_node_and_stage_layouts_agree():
+    cfg = PlannerConfig.from_params(PHYS, horizon_slots=25)
+    q0, v0 = np.array([-20.0, 30.0, 12.0]), np.array([-4.0, 1.0, 2.0])
+    wish = [[5.0, -5.0, 0.0], [0.0, -8.0, 1.0]]
+    a = Planner(cfg).plan(q0, v0, None, 25, wish_vel_m_s=wish, wish_pos_m=[10, 10, 20])
+    b = Planner(PlannerConfig.from_params(PHYS, horizon_slots=25, ipopt_compact=False)).plan(
+        q0, v0, None, 25, wish_vel_m_s=wish, wish_pos_m=[10, 10, 20])
+    np.testing.assert_allclose(a.pos_m, b.pos_m, atol=1e-4)
+    np.testing.assert_allclose(a.vel_m_s[1], b.vel_m_s[1], atol=1e-5)
+
+
 @pytest.mark.parametrize("solver", ["ipopt", "fatrop"])
 def test_flown_mission_ends_at_home(solver):
     L = 20
@@ -62,21 +73,17 @@ def test_receding_mission_ends_at_home():
 
 def test_warm_start_needs_fewer_iterations():
     cfg = PlannerConfig.from_params(PHYS, horizon_slots=40)
-    pl = Planner(cfg)
+    pl, cold_pl = Planner(cfg), Planner(cfg)
     q, v = np.array([20.0, 10.0, 20.0]), np.array([2.0, -1.0, 0.0])
     warm, cold = [], []
     for k in range(6):
         wish = [3.0, 1.0 + 0.2 * k, 0.0]
-        c = Planner.plan(pl, q, v, None, 40 - k, wish_vel_m_s=wish, warm_start=False)
-        cold.append(c.iterations)
-        pl.reset()
-        if k:
-            pl._warm = saved  # the previous slot's solution
-        t = pl.plan(q, v, None, 40 - k, wish_vel_m_s=wish)
-        saved = pl._warm
+        t = pl.plan(q, v, None, 40 - k, wish_vel_m_s=wish)  # warm from the previous slot
+        c = cold_pl.plan(q, v, None, 40 - k, wish_vel_m_s=wish, warm_start=False)
         if k:
             warm.append(t.iterations)
+            cold.append(c.iterations)
             np.testing.assert_allclose(t.pos_m, c.pos_m, atol=1e-3)  # same solution (flat tail)
             np.testing.assert_allclose(t.vel_m_s[1], c.vel_m_s[1], atol=1e-5)
         q, v = t.pos_m[1].copy(), t.vel_m_s[1].copy()
-    assert np.median(warm) < np.median(cold[1:]), (warm, cold)
+    assert np.median(warm) < np.median(cold), (warm, cold)

@@ -35,12 +35,12 @@ def test_scalar_and_array_agree(traj):
 def test_mid_slot_values_by_hand(traj):
     # constant acceleration per slot: the velocity half-way is the mean of the nodes,
     # the position half-way q(l) + tau/2 v(l) + tau^2/8 a(l)
-    l = 3
-    p, v, a = traj.sample(l + 0.5)
-    np.testing.assert_allclose(v, 0.5 * (traj.vel_m_s[l] + traj.vel_m_s[l + 1]), atol=1e-8)
-    np.testing.assert_allclose(a, traj.vel_m_s[l + 1] - traj.vel_m_s[l], atol=1e-12)
-    np.testing.assert_allclose(p, traj.pos_m[l] + 0.5 * traj.vel_m_s[l] + a / 8, atol=1e-8)
-    np.testing.assert_allclose(traj.mean_vel_m_s[l], traj.pos_m[l + 1] - traj.pos_m[l])
+    k = 3
+    p, v, a = traj.sample(k + 0.5)
+    np.testing.assert_allclose(v, 0.5 * (traj.vel_m_s[k] + traj.vel_m_s[k + 1]), atol=1e-8)
+    np.testing.assert_allclose(a, traj.vel_m_s[k + 1] - traj.vel_m_s[k], atol=1e-12)
+    np.testing.assert_allclose(p, traj.pos_m[k] + 0.5 * traj.vel_m_s[k] + a / 8, atol=1e-8)
+    np.testing.assert_allclose(traj.mean_vel_m_s[k], traj.pos_m[k + 1] - traj.pos_m[k])
 
 
 @pytest.mark.parametrize("t", [-0.1, 20.5, float("nan")])

@@ -67,7 +67,7 @@ async def test_failed_health_blocks_arming_until_forced() -> None:
 
 
 async def test_denied_command_fault_and_unknown_commands() -> None:
-    mock, c = await make_mock("ardupilot", faults=Faults(deny_commands={R.MAV_CMD_NAV_LAND}))
+    _mock, c = await make_mock("ardupilot", faults=Faults(deny_commands={R.MAV_CMD_NAV_LAND}))
     assert c.command(R.MAV_CMD_NAV_LAND).result == R.MAV_RESULT_DENIED
     assert c.command(31337).result == R.MAV_RESULT_UNSUPPORTED
     assert c.command(R.MAV_CMD_DO_SET_MODE, 1, 99).result == R.MAV_RESULT_FAILED
@@ -160,3 +160,37 @@ async def test_targeted_at_another_system_is_ignored() -> None:
     c.send(R.MAVLink_command_long_message(42, 1, R.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0))
     assert not [m for m in c.poll() if m.get_type() == "COMMAND_ACK"] and not mock.armed
     assert math.isfinite(mock.sim_time_s)
+
+
+async def test_body_and_offset_frames() -> None:
+    mock, c = await make_mock("ardupilot")
+    from tests.sitl_mock.conftest import ap_into_guided_hover
+
+    ap_into_guided_hover(mock, c, 10.0)
+    mock.vehicle.yaw_rad = math.pi / 2  # facing east
+    n0, e0, d0 = mock.position_ned_m
+    c.setpoint_pos(5.0, 0.0, 0.0, frame=R.MAV_FRAME_BODY_OFFSET_NED)  # 5 m ahead = 5 m east of here
+    mock.step(15.0)
+    n, e, d = mock.position_ned_m
+    assert abs(n - n0) < 0.1 and abs(e - e0 - 5.0) < 0.1 and abs(d - d0) < 0.1
+    c.setpoint_pos(0.0, 0.0, -2.0, frame=R.MAV_FRAME_LOCAL_OFFSET_NED)  # 2 m up from here
+    mock.step(10.0)
+    assert abs(mock.position_ned_m[2] - (d - 2.0)) < 0.1
+
+
+async def test_heartbeat_silence_and_packet_loss_faults() -> None:
+    faults = Faults(heartbeat_silences=[(2.0, 3.0)])
+    mock, c = await make_mock("px4", faults=faults)
+    mock.step(2.0)
+    c.poll()
+    mock.step(3.0)
+    got = [m.get_type() for m in c.poll()]
+    assert "HEARTBEAT" not in got and "SYS_STATUS" in got  # only heartbeats are silenced
+    mock.step(2.0)
+    assert "HEARTBEAT" in [m.get_type() for m in c.poll()]
+
+    lossy, cl = await make_mock("px4", faults=Faults(packet_loss=0.5), seed=7)
+    lossy.step(100.0)
+    n = sum(1 for m in cl.poll() if m.get_type() == "HEARTBEAT")
+    # 100 heartbeats at 1 Hz, each kept with probability 0.5: 50 +- 5 sigma (sigma = 5)
+    assert 25 <= n <= 75 and lossy.counters["tx_dropped_fault"] > 0

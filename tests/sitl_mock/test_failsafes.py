@@ -171,3 +171,11 @@ async def test_ardupilot_ignores_setpoints_outside_guided() -> None:
     mock.step(5.0)
     assert abs(mock.position_ned_m[0]) < 0.1
     assert not c.of_type("POSITION_TARGET_LOCAL_NED")  # not echoed either
+
+
+async def test_critical_battery_blocks_arming() -> None:
+    mock, c = await make_mock("px4", battery_start_pct=6.0)  # below BAT_CRIT_THR = 7 %
+    mock.step(3.5)
+    ack = c.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    assert ack.result == mavlink.MAV_RESULT_TEMPORARILY_REJECTED and not mock.armed
+    assert "battery" in c.last("STATUSTEXT").text

@@ -18,7 +18,7 @@ mavsdk = pytest.importorskip("mavsdk")
 
 from mavsdk.asyncio import Configuration, Mavsdk  # noqa: E402
 from mavsdk.asyncio.plugins.action import ActionAsync  # noqa: E402
-from mavsdk.asyncio.plugins.offboard import OffboardAsync, PositionNedYaw  # noqa: E402
+from mavsdk.asyncio.plugins.offboard import OffboardAsync, OffboardError, PositionNedYaw  # noqa: E402
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync  # noqa: E402
 from mavsdk.component_type import ComponentType  # noqa: E402
 
@@ -67,7 +67,14 @@ async def test_mavsdk_flies_px4_mock(udp_port: int) -> None:
             target = PositionNedYaw(10.0, 5.0, -6.0, 0.0)
             await offboard.set_position_ned(target)
             await asyncio.sleep(1.2 / SPEEDUP)  # PX4 rule: setpoints must have streamed for 1 s (sim)
-            await offboard.start()
+            for attempt in range(5):  # on a loaded machine the stream may start late: retry
+                try:
+                    await offboard.start()
+                    break
+                except OffboardError:
+                    if attempt == 4:
+                        raise
+                    await asyncio.sleep(0.5 / SPEEDUP)
             assert mock.mode.name == "OFFBOARD"
             pv = await first(
                 telemetry.subscribe_position_velocity_ned(),

@@ -125,3 +125,12 @@ def test_cli_exits_cleanly_on_signal(sig: int, udp_port: int) -> None:
     assert ready.startswith("sitl_mock: ready sysid=1 flavor=px4 links=udpin://127.0.0.1:")
     proc.send_signal(sig)
     assert proc.wait(10) == 0
+
+
+def test_uav_vlc_sitl_subcommand(capsys: pytest.CaptureFixture[str]) -> None:
+    from companion.cli import main
+
+    rc = main(["sitl", "--flavor", "ardupilot", "--mavlink", "udpin://127.0.0.1:0", "--speedup", "20",
+               "--duration", "1"])
+    out = capsys.readouterr().out
+    assert rc == 0 and out.startswith("sitl_mock: ready sysid=1 flavor=ardupilot links=udpin://127.0.0.1:")

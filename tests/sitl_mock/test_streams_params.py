@@ -8,8 +8,8 @@ from collections import Counter
 import pytest
 
 from sitl_mock import MockConfig, MockError
-from sitl_mock.parameters import ParamError, ParamTable, parse_param_assignment
 from sitl_mock.modes import Flavor
+from sitl_mock.parameters import ParamError, ParamTable, parse_param_assignment
 from tests.sitl_mock.conftest import make_mock, mavlink
 
 R = mavlink
@@ -59,7 +59,7 @@ async def test_request_data_stream_groups() -> None:
     ("px4", R.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE),
     ("ardupilot", R.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST)])
 async def test_autopilot_version_on_request(flavor: str, encoding: int) -> None:
-    mock, c = await make_mock(flavor)
+    _mock, c = await make_mock(flavor)
     assert c.command(R.MAV_CMD_REQUEST_MESSAGE, R.MAVLINK_MSG_ID_AUTOPILOT_VERSION).result == R.MAV_RESULT_ACCEPTED
     av = c.last("AUTOPILOT_VERSION")
     for bit in (R.MAV_PROTOCOL_CAPABILITY_MAVLINK2, R.MAV_PROTOCOL_CAPABILITY_MISSION_INT,

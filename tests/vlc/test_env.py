@@ -33,7 +33,7 @@ def params():
 def test_gym_env_numbers_equal_evaluate_slot(params):
     """Every slot's info equals an independent numpy evaluation of the same slot."""
     env = UavVlcEnv(params, action_mode="full")
-    obs, _ = env.reset(seed=3)
+    _obs, _ = env.reset(seed=3)
     task = env.task
     dirs = led_directions(params.led.n_leds, params.optics.led_tilt_deg)
     rng = np.random.default_rng(0)
@@ -72,7 +72,7 @@ def test_batched_env_equals_gym_env_without_csi_noise(params):
         a = rng.uniform(-1, 1, (3, benv.act_dim))
         bobs, br, bdone, binfo = benv.step(torch.as_tensor(a))
         for i, e in enumerate(genvs):
-            o, r, term, _, info = e.step(a[i].astype(np.float32))
+            _o, r, term, _, info = e.step(a[i].astype(np.float32))
             # float32 actions in the gym env: compare to float32 precision
             assert r == pytest.approx(float(br[i]), rel=1e-4, abs=1e-6)
             np.testing.assert_allclose(info["pos_m"], binfo["pos_m"][i].numpy(), atol=1e-4)

@@ -125,3 +125,19 @@ def test_bad_arguments():
         rates(H, W, MASK, COMM, OPT, order=np.array([0, 0]))
     with pytest.raises(ValueError, match="h_hat"):
         rates(H, W, MASK, COMM, OPT, h_hat=np.ones((3, 1)))
+
+
+def test_float32_at_paper_noise(rng):
+    # the paper profile's normalised noise (2e-27 A^2) with mA currents: amplitudes of
+    # ~1e-10 A whose squares would be denormal in float32 without the noise normalisation
+    from vlc.params import profile
+
+    p = profile("paper")
+    h = rng.uniform(0.0, 2e-7, size=(8, 30, 10))
+    w = rng.uniform(-1, 1, size=(8, 10, 30)) * (5e-3 / 30)
+    mask = np.zeros((8, 10))
+    mask[:, :5] = 1
+    r64 = rates(h, w, mask, p.comm, p.optics)
+    r32 = rates(torch.tensor(h, dtype=torch.float32), torch.tensor(w, dtype=torch.float32),
+                torch.tensor(mask, dtype=torch.float32), p.comm, p.optics)
+    np.testing.assert_allclose(r32.double().numpy(), r64, rtol=1e-4, atol=1e-5)

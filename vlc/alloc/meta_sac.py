@@ -49,10 +49,10 @@ class MetaSACConfig(SACConfig):
 
     n_tasks: int = 16  # task pool, each with its own replay buffer
     envs_per_task: int = 4  # missions flown per task in parallel
-    meta_batch: int = 8  # tasks per meta-update
-    support_size: int = 128  # |D_t^tr| per task per meta-update
-    query_size: int = 128  # |D_t^val|
-    inner_lr: float = 0.01  # SGD step of the inner update
+    meta_batch: int = 4  # tasks per meta-update
+    support_size: int = 64  # |D_t^tr| per task per meta-update
+    query_size: int = 64  # |D_t^val|
+    inner_lr: float = 1e-3  # SGD step of the inner update
     first_order: bool = True
     task_capacity: int = 20_000  # transitions kept per task
     refresh_tasks: int = 4  # tasks replaced by new ones after every mission
@@ -247,7 +247,7 @@ def evaluate_on_tasks(actor: Actor, params: SystemParams, tasks: list[Task], act
     p = torch.zeros(len(tasks))
     ee = torch.zeros(len(tasks))
     for _ in range(params.flight.n_slots):
-        obs, r, done, info = env.step(actor.act_mean(obs))
+        obs, r, _done, info = env.step(actor.act_mean(obs))
         m = info["metrics"]
         ret += r
         feas += m.feasible.float()

@@ -168,7 +168,11 @@ def _validate_inputs(h: Any, led_mask: Any, order: Any, params: SystemParams) ->
 
 @dataclass
 class _Cone:
-    """Sparsity structure of the conic problem for (n_active, K, flags), built once."""
+    """Sparsity structure of the conic problem for (n_active, K, flags), built once.
+
+    Variables x = [u (N_a K), t (N_a K), y (robust bounds), s (margin mode)]. Entries of A
+    are coef * G[gj, gn] (gabs: |G|) where gj >= 0, else the constant coef.
+    """
 
     n: int
     k: int
@@ -177,10 +181,10 @@ class _Cone:
     soc_dims: list[int]
     rows: np.ndarray = field(repr=False)
     cols: np.ndarray = field(repr=False)
-    # data = coef * G[gj, gn] for G entries, or const where gj < 0
     coef: np.ndarray = field(repr=False)
     gj: np.ndarray = field(repr=False)
     gn: np.ndarray = field(repr=False)
+    gabs: np.ndarray = field(repr=False)
     b: np.ndarray = field(repr=False)
     budget_row: int = 0
     s_index: int = -1
@@ -188,93 +192,98 @@ class _Cone:
 
 @lru_cache(maxsize=64)
 def _structure(n: int, k: int, inv_sqrt_gamma: float, margin: bool, sic_check: bool,
-               consistent: bool) -> _Cone:
+               consistent: bool, rho: float = 0.0) -> _Cone:
     nv = n * k
-    n_x = 2 * nv + (1 if margin else 0)
-    s_idx = 2 * nv if margin else -1
+    pairs = [(p, p) for p in range(k)]
+    if sic_check:
+        pairs += [(j, p) for p in range(k) for j in range(p + 1, k)]
+    robust = rho > 0
+    # y[(j, p), q] >= |Z[j, q]| + rho |G_j| . t[:, q] for q > p (robust interference bound)
+    y_index: dict[tuple[int, int, int], int] = {}
+    if robust:
+        for j, p in pairs:
+            for q in range(p + 1, k):
+                y_index[(j, p, q)] = 2 * nv + len(y_index)
+    n_x = 2 * nv + len(y_index) + (1 if margin else 0)
+    s_idx = n_x - 1 if margin else -1
     rows: list[np.ndarray] = []
     cols: list[np.ndarray] = []
     coef: list[np.ndarray] = []
     gj: list[np.ndarray] = []
     gn: list[np.ndarray] = []
+    gabs: list[np.ndarray] = []
     b: list[float] = []
     r = 0
     nn = np.arange(n)
 
-    def ui(nidx: np.ndarray, q: int | np.ndarray) -> np.ndarray:
-        return nidx * k + q
-
-    def const(row: int, col: int, val: float) -> None:
-        rows.append(np.array([row]))
-        cols.append(np.array([col]))
-        coef.append(np.array([val]))
-        gj.append(np.array([-1]))
-        gn.append(np.array([0]))
+    def add(row: Any, col: Any, val: Any, j: Any = -1, ni: Any = 0, absval: bool = False) -> None:
+        col = np.atleast_1d(col)
+        m = col.size
+        rows.append(np.broadcast_to(row, (m,)).astype(int))
+        cols.append(col.astype(int))
+        coef.append(np.broadcast_to(np.asarray(val, float), (m,)).copy())
+        gj.append(np.broadcast_to(j, (m,)).astype(int))
+        gn.append(np.broadcast_to(ni, (m,)).astype(int))
+        gabs.append(np.full(m, absval))
 
     def zrow(row: int, j: int, q: int, scale: float) -> None:
-        # slack = -(scale * Z[j, q]) + ... : A entries -scale * G[j, nn] at u[nn, q]
-        rows.append(np.full(n, row))
-        cols.append(ui(nn, q))
-        coef.append(np.full(n, -scale))
-        gj.append(np.full(n, j))
-        gn.append(nn.copy())
+        # A entries -scale * G[j, :] at u[:, q], so the slack holds +scale * Z[j, q]
+        add(row, nn * k + q, -scale, j, nn)
 
-    # nonnegative cone: u - t <= 0, -u - t <= 0
+    def trow(row: int, j: int, q: int, scale: float) -> None:
+        # A entries -scale * |G[j, :]| at t[:, q]: slack holds +scale * |G_j| . t[:, q]
+        add(row, nv + nn * k + q, -scale, j, nn, absval=True)
+
     idx = np.arange(nv)
+    # nonnegative cone: u - t <= 0, -u - t <= 0
     for sign in (1.0, -1.0):
-        rows.append(r + idx)
-        cols.append(idx)
-        coef.append(np.full(nv, sign))
-        gj.append(np.full(nv, -1))
-        gn.append(np.zeros(nv, int))
-        rows.append(r + idx)
-        cols.append(nv + idx)
-        coef.append(np.full(nv, -1.0))
-        gj.append(np.full(nv, -1))
-        gn.append(np.zeros(nv, int))
+        add(r + idx, idx, sign)
+        add(r + idx, nv + idx, -1.0)
         b.extend([0.0] * nv)
         r += nv
     # C3: sum_q t[n, q] <= 1
     for i in range(n):
-        rows.append(np.full(k, r))
-        cols.append(nv + i * k + np.arange(k))
-        coef.append(np.ones(k))
-        gj.append(np.full(k, -1))
-        gn.append(np.zeros(k, int))
+        add(r, nv + i * k + np.arange(k), 1.0)
         b.append(1.0)
         r += 1
     # C2: sum t <= budget (b filled per solve)
     budget_row = r
-    rows.append(np.full(nv, r))
-    cols.append(nv + idx)
-    coef.append(np.ones(nv))
-    gj.append(np.full(nv, -1))
-    gn.append(np.zeros(nv, int))
+    add(r, nv + idx, 1.0)
     b.append(0.0)
     r += 1
-    # consistent order: (1 + gap) Z[p, p] - Z[p+1, p+1] <= 0
+    # consistent order: (1 + gap) Z[p, p] - Z[p+1, p+1] <= 0 (on the channel given)
     if consistent:
         for p in range(k - 1):
-            zrow(r, p, p, -(1.0 + _ORDER_GAP))  # +(1+gap) G[p] at u[:, p]
-            zrow(r, p + 1, p + 1, 1.0)  # -G[p+1] at u[:, p+1]
+            zrow(r, p, p, -(1.0 + _ORDER_GAP))
+            zrow(r, p + 1, p + 1, 1.0)
+            b.append(0.0)
+            r += 1
+    # robust: +-Z[j, q] + rho |G_j| . t[:, q] - y <= 0
+    for (j, _p, q), yi in y_index.items():
+        for sign in (1.0, -1.0):
+            zrow(r, j, q, -sign)
+            trow(r, j, q, -rho)
+            add(r, yi, -1.0)
             b.append(0.0)
             r += 1
     n_nonneg = r
     # second-order cones
     soc_dims: list[int] = []
-    pairs = [(p, p) for p in range(k)]
-    if sic_check:
-        pairs += [(j, p) for p in range(k) for j in range(p + 1, k)]
     for j, p in pairs:
         zrow(r, j, p, inv_sqrt_gamma)
+        if robust:  # worst-case signal Z[j, p] - rho |G_j| . t[:, p]
+            trow(r, j, p, -rho * inv_sqrt_gamma)
         b.append(0.0)
         r += 1
         for q in range(p + 1, k):
-            zrow(r, j, q, 1.0)
+            if robust:
+                add(r, y_index[(j, p, q)], -1.0)
+            else:
+                zrow(r, j, q, 1.0)
             b.append(0.0)
             r += 1
         if margin:
-            const(r, s_idx, -1.0)
+            add(r, s_idx, -1.0)
             b.append(0.0)
         else:
             b.append(1.0)
@@ -282,19 +291,22 @@ def _structure(n: int, k: int, inv_sqrt_gamma: float, margin: bool, sic_check: b
         soc_dims.append(k - p + 1)
     return _Cone(n=n, k=k, n_x=n_x, n_nonneg=n_nonneg, soc_dims=soc_dims,
                  rows=np.concatenate(rows), cols=np.concatenate(cols), coef=np.concatenate(coef),
-                 gj=np.concatenate(gj), gn=np.concatenate(gn), b=np.array(b),
-                 budget_row=budget_row, s_index=s_idx)
+                 gj=np.concatenate(gj), gn=np.concatenate(gn), gabs=np.concatenate(gabs),
+                 b=np.array(b), budget_row=budget_row, s_index=s_idx)
 
 
 def _solve_clarabel(g: np.ndarray, budget: float, inv_sqrt_gamma: float, margin: bool,
-                    sic_check: bool, consistent: bool) -> tuple[str, np.ndarray | None, float, float]:
+                    sic_check: bool, consistent: bool,
+                    rho: float = 0.0) -> tuple[str, np.ndarray | None, float, float]:
     """Returns (status, U [n, K] or None, s*, solver time)."""
     import clarabel
     import scipy.sparse as sp
 
     k, n = g.shape
-    st = _structure(n, k, inv_sqrt_gamma, margin, sic_check, consistent)
-    data = np.where(st.gj >= 0, st.coef * g[np.maximum(st.gj, 0), st.gn], st.coef)
+    st = _structure(n, k, inv_sqrt_gamma, margin, sic_check, consistent, rho)
+    gj = np.maximum(st.gj, 0)
+    gv = np.where(st.gabs, np.abs(g[gj, st.gn]), g[gj, st.gn])
+    data = np.where(st.gj >= 0, st.coef * gv, st.coef)
     a = sp.csc_matrix((data, (st.rows, st.cols)), shape=(len(st.b), st.n_x))
     bvec = st.b.copy()
     bvec[st.budget_row] = budget
@@ -634,7 +646,7 @@ def search_hover(user_pos_m: Any, params: SystemParams, *, backend: str = "clara
     dirs = led_directions(params.led.n_leds, params.optics.led_tilt_deg)
     n_pos = 0
     n_solves = 0
-    cache: dict[tuple[float, float, float], OracleResult] = {}
+    cache: dict[tuple[float, float, float, bool], OracleResult] = {}
 
     def evaluate(p: np.ndarray, swaps: bool) -> OracleResult:
         nonlocal n_pos, n_solves
@@ -675,6 +687,7 @@ def search_hover(user_pos_m: Any, params: SystemParams, *, backend: str = "clara
     for _ in range(refine_iters):
         improved = False
         for mv in moves:
+            assert best.position_m is not None
             r = evaluate(best.position_m + mv * step, False)
             if r.score() < best.score():
                 best, improved = r, True
@@ -682,7 +695,7 @@ def search_hover(user_pos_m: Any, params: SystemParams, *, backend: str = "clara
             step = step / 2
             if step.max() < 0.25:
                 break
-    if led_swaps:
+    if led_swaps and best.position_m is not None:
         final = evaluate(best.position_m, True)
         if final.score() <= best.score():
             best = final

@@ -71,22 +71,50 @@ class PolicyAllocator:
         self.critic_state: dict[str, Any] | None = None
         self.log_alpha: float | None = None
         self.hidden: tuple[int, ...] = ()
+        self._np_layers: list[tuple[np.ndarray, np.ndarray]] | None = None
+
+    def _check(self, observation: Observation) -> None:
+        if np.shape(observation.csi_hat) != (self.c.n_users, self.c.n_leds):
+            raise ValueError(f"observation has csi_hat shape {np.shape(observation.csi_hat)}, this "
+                             f"{self.algo} policy needs (K={self.c.n_users}, N={self.c.n_leds})")
+        if observation.user_pos_m is None and not self._warned:
+            log.warning("%s policy: observation without user positions; encoding them as unknown", self.algo)
+            self._warned = True
+
+    def decide(self, observation: Observation) -> Allocation:
+        """The allocation for one observation (W [N, K] A, LED mask [N], I_DC, v_wish [3]).
+
+        Batch 1 runs in numpy (small-array overhead of torch dominates at this size); the
+        numbers equal :meth:`decide_torch` (the batched code the policy was trained with)
+        to float32 rounding.
+        """
+        self._check(observation)
+        x = _np_encode(observation, self.c)
+        raw = self._np_actor(x)
+        w, mask, v, order = _np_decode(raw, np.asarray(observation.csi_hat, dtype=np.float64), self.c,
+                                       self.action_mode)
+        return Allocation(precoder_a=w, led_mask=mask, i_dc_a=self.c.i_dc_a, velocity_wish_m_s=v,
+                          sic_order=order, source=self.name)
+
+    def _np_actor(self, x: np.ndarray) -> np.ndarray:
+        if self._np_layers is None:
+            self._np_layers = [(m.weight.detach().numpy().T.copy(), m.bias.detach().numpy().copy())
+                               for m in self.actor.trunk if isinstance(m, torch.nn.Linear)]
+        h = x.astype(np.float32)
+        for i, (wt, b) in enumerate(self._np_layers):
+            h = h @ wt + b
+            if i < len(self._np_layers) - 1:
+                np.maximum(h, 0.0, out=h)
+        return np.tanh(h[: self.actor.n_act].astype(np.float64))
 
     @torch.inference_mode()
-    def decide(self, observation: Observation) -> Allocation:
-        """The allocation for one observation (W [N, K] A, LED mask [N], I_DC, v_wish [3])."""
+    def decide_torch(self, observation: Observation) -> Allocation:
+        """:meth:`decide` through the batched torch code (reference for the numpy path)."""
+        self._check(observation)
         h = np.asarray(observation.csi_hat, dtype=np.float32)
-        if h.shape != (self.c.n_users, self.c.n_leds):
-            raise ValueError(f"observation has csi_hat shape {h.shape}, this {self.algo} policy needs "
-                             f"(K={self.c.n_users}, N={self.c.n_leds})")
         ht = torch.from_numpy(h)[None]
-        if observation.user_pos_m is None:
-            users = None
-            if not self._warned:
-                log.warning("%s policy: observation without user positions; encoding them as unknown", self.algo)
-                self._warned = True
-        else:
-            users = torch.as_tensor(np.asarray(observation.user_pos_m, np.float32))[None]
+        users = (None if observation.user_pos_m is None
+                 else torch.as_tensor(np.asarray(observation.user_pos_m, np.float32))[None])
         x = encode_observation(ht, torch.as_tensor(np.asarray(observation.uav_pos_m, np.float32))[None],
                                torch.as_tensor(np.asarray(observation.uav_vel_m_s, np.float32))[None],
                                torch.tensor([float(observation.slots_left)]), self.c, users)
@@ -100,6 +128,63 @@ class PolicyAllocator:
     def act(self, obs: torch.Tensor) -> torch.Tensor:
         """Deterministic raw actions [B, D] for policy inputs [B, O] (batched evaluation)."""
         return self.actor.act_mean(obs)
+
+
+def _np_encode(obs: Observation, c: EnvConstants) -> np.ndarray:
+    """numpy twin of :func:`vlc.env.encode_observation` for one observation, [O]."""
+    fl = c.params.flight
+    h = np.asarray(obs.csi_hat, dtype=np.float64)
+    pos = np.asarray(obs.uav_pos_m, dtype=np.float64)
+    vel = np.asarray(obs.uav_vel_m_s, dtype=np.float64)
+    home = np.asarray(c.home_m)
+    half = np.asarray(c.half_extent_m)
+    f_csi = np.clip(np.log10(np.maximum(c.snr_scale * h * h, 1e-10)), -10.0, 10.0).ravel() / 5.0
+    if obs.user_pos_m is None:
+        f_users = np.zeros(3 * c.n_users)
+    else:
+        f_users = ((np.asarray(obs.user_pos_m, dtype=np.float64) - pos) / half).ravel()
+    sl = float(obs.slots_left)
+    slack = min(float(np.linalg.norm(home - pos)) / (max(sl, 1.0) * fl.v_max_m_s * fl.slot_s), 2.0)
+    return np.concatenate([f_csi, f_users, (pos - home) / half, vel / fl.v_max_m_s,
+                           [sl / fl.n_slots, slack]])
+
+
+def _np_decode(raw: np.ndarray, h_hat: np.ndarray, c: EnvConstants, action_mode: str
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
+    """numpy twin of :func:`vlc.env.decode_action` for one action [D] (see there)."""
+    raw = np.clip(raw, -1.0, 1.0)
+    n, k = c.n_leds, c.n_users
+    vmax = c.params.flight.v_max_m_s
+    top = np.argsort(-raw[:n], kind="stable")[: c.n_active]
+    mask = np.zeros(n, dtype=bool)
+    mask[top] = True
+    v = raw[n:n + 3] * vmax
+    v = v * (vmax / max(float(np.linalg.norm(v)), vmax))
+    rest = raw[n + 3:]
+    if action_mode == "full":
+        a = rest.reshape(n, k)
+        w = c.swing_a * a / np.maximum(np.abs(a).sum(-1, keepdims=True), 1.0)
+        return w * mask[:, None], mask, v, None
+    hm = h_hat * mask[None, :]
+    beams = np.maximum(hm.T, 0.0)
+    beams = beams / np.maximum(np.abs(beams).max(0, keepdims=True), 1e-30)
+    g = hm @ beams
+    order = np.argsort(np.abs(np.diagonal(g)), kind="stable")
+    gs = g[np.ix_(order, order)]
+    gamma_s = c.sinr_min * np.power(10.0, 0.5 * (rest + 1.0))[order]
+    diag2 = np.diagonal(gs) ** 2
+    p2 = np.zeros(k)
+    for pos in range(k - 1, -1, -1):
+        if diag2[pos] > 0:
+            interf = float((gs[pos, pos + 1:] ** 2 * p2[pos + 1:]).sum())
+            p2[pos] = gamma_s[pos] * (interf + c.noise_amp2) / diag2[pos]
+    amp = np.zeros(k)
+    amp[order] = np.sqrt(p2)
+    amp = np.nan_to_num(amp, nan=0.0, posinf=0.0)
+    w = beams * amp[None, :]
+    row = float(np.abs(w).sum(-1).max())
+    w = w * (c.swing_a / max(row, c.swing_a))
+    return w * mask[:, None], mask, v, order
 
 
 def save_policy(path: str | Path, actor: Actor, params: SystemParams, *, algo: str, action_mode: str,

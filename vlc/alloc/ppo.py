@@ -43,7 +43,7 @@ MODELS_DIR = Path(__file__).resolve().parents[2] / "models"
 
 @dataclass(frozen=True)
 class PPOConfig:
-    """PPO hyper-parameters (SB3 defaults except the network size and the env batch)."""
+    """PPO hyper-parameters (SB3's defaults, except n_steps and batch_size sized for the env batch)."""
 
     n_envs: int = 16  # missions stepped together
     n_steps: int = 128  # slots per env per rollout (rollout = n_envs * n_steps transitions)
@@ -54,7 +54,7 @@ class PPOConfig:
     gae_lambda: float = 0.95
     clip_range: float = 0.2
     ent_coef: float = 0.0
-    hidden: tuple[int, ...] = (256, 256)  # as the SAC actor
+    hidden: tuple[int, ...] = (64, 64)  # SB3's default MlpPolicy for PPO
     action_mode: str = "structured"  # as the committed SAC / Meta-SAC models (uav-vlc train's default)
 
     def __post_init__(self) -> None:
@@ -210,7 +210,8 @@ class PPOAllocator:
 
 def train_ppo(params: SystemParams, total_steps: int, *, seed: int = 0, cfg: PPOConfig | None = None,
               out_path: str | Path | None = None,
-              on_progress: Callable[[int, int], None] | None = None) -> tuple[PPOAllocator, list[dict[str, float]]]:
+              on_progress: Callable[[int, int], None] | None = None,
+              command: str = "") -> tuple[PPOAllocator, list[dict[str, float]]]:
     """Train PPO for ``total_steps`` environment transitions (slots summed over envs).
 
     Returns the allocator and the history (one entry per batch of n_envs episodes:
@@ -242,12 +243,14 @@ def train_ppo(params: SystemParams, total_steps: int, *, seed: int = 0, cfg: PPO
     history = list(env.history)
     alloc = PPOAllocator(model, params, cfg.action_mode)
     if out_path is not None:
-        save_ppo(alloc, out_path, history=history, cfg=cfg, seed=seed, total_steps=total_steps)
+        save_ppo(alloc, out_path, history=history, cfg=cfg, seed=seed, total_steps=total_steps,
+                 command=command)
     return alloc, history
 
 
 def save_ppo(alloc: PPOAllocator, path: str | Path, *, history: list[dict[str, float]] | None = None,
-             cfg: PPOConfig | None = None, seed: int | None = None, total_steps: int | None = None) -> Path:
+             cfg: PPOConfig | None = None, seed: int | None = None, total_steps: int | None = None,
+             command: str = "") -> Path:
     """Write ``<path>.zip`` (SB3) and ``<path>.json`` (metadata, history); returns the zip path."""
     p = Path(path)
     base = p.with_suffix("") if p.suffix == ".zip" else p
@@ -258,7 +261,7 @@ def save_ppo(alloc: PPOAllocator, path: str | Path, *, history: list[dict[str, f
         "n_leds": alloc.params.led.n_leds, "n_users": alloc.params.comm.n_users,
         "action_mode": alloc.action_mode, "seed": seed, "total_steps": total_steps,
         "config": asdict(cfg) if cfg else None, "params": alloc.params.to_dict(),
-        "history": history or [],
+        "command": command, "history": history or [],
     }
     base.with_suffix(".json").write_text(json.dumps(meta, indent=1))
     return base.with_suffix(".zip")
@@ -287,3 +290,47 @@ def load_ppo(spec: str | Path, params: SystemParams) -> PPOAllocator:
                              f"params have N={params.led.n_leds}, K={params.comm.n_users}")
     model = PPO.load(str(path), device="cpu")
     return PPOAllocator(model, params, action_mode)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m vlc.alloc.ppo --profile P --leds N [--users K] --steps S --seed s [--out F]``:
+    train one PPO model (default ``models/ppo_<profile>_n<N>_k<K>.zip``) with a progress bar."""
+    import argparse
+    import sys
+
+    from tqdm import tqdm
+
+    from vlc.params import profile
+
+    ap = argparse.ArgumentParser(prog="python -m vlc.alloc.ppo", description=main.__doc__)
+    ap.add_argument("--profile", default="physical")
+    ap.add_argument("--leds", type=int, default=None)
+    ap.add_argument("--users", type=int, default=None)
+    ap.add_argument("--steps", type=int, default=100_000)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--out", type=Path, default=None)
+    args = ap.parse_args(argv)
+    try:
+        params = profile(args.profile)
+        if args.leds is not None:
+            params = params.with_(led={"n_leds": args.leds})
+        if args.users is not None:
+            params = params.with_(comm={"n_users": args.users})
+    except ValueError as exc:
+        print(f"ppo: {exc}", file=sys.stderr)
+        return 2
+    out = args.out or committed_path(params)
+    bar = tqdm(total=args.steps, unit="step", unit_scale=True, desc=out.stem)
+
+    def progress(done: int, total: int) -> None:
+        bar.update(done - bar.n)
+
+    command = "python -m vlc.alloc.ppo " + " ".join(sys.argv[1:] if argv is None else argv)
+    train_ppo(params, args.steps, seed=args.seed, out_path=out, on_progress=progress, command=command)
+    bar.close()
+    print(f"wrote {out.with_suffix('.zip')} and {out.with_suffix('.json')}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

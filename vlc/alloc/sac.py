@@ -29,22 +29,23 @@ from vlc.params import SystemParams
 
 @dataclass(frozen=True)
 class SACConfig:
-    """Hyper-parameters (defaults: CleanRL's SAC, larger batches because data is cheap)."""
+    """Hyper-parameters (CleanRL's SAC defaults except: 128x128 networks, a faster critic,
+    gamma 0.9 for the 60-slot missions, and many missions per env step)."""
 
-    hidden: tuple[int, ...] = (256, 256)
+    hidden: tuple[int, ...] = (128, 128)
     actor_lr: float = 3e-4
     critic_lr: float = 1e-3
     alpha_lr: float = 1e-3
     gamma: float = 0.9  # 60-slot missions, one-slot rewards: a short effective horizon
     tau: float = 0.01  # polyak rate of the target critics
-    batch_size: int = 512
+    batch_size: int = 256
     buffer_size: int = 200_000
     n_envs: int = 64  # missions stepped per env call
     updates_per_step: int = 2  # gradient steps per batched env step
     learning_starts: int = 4_000  # transitions collected with random actions first
     init_alpha: float = 0.1
     target_entropy_per_dim: float = -1.0  # target entropy = this * action size
-    action_mode: ActionMode = "full"
+    action_mode: ActionMode = "structured"
 
     def __post_init__(self) -> None:
         for name in ("actor_lr", "critic_lr", "alpha_lr", "init_alpha"):

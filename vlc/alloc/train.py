@@ -161,7 +161,6 @@ def run(args: argparse.Namespace) -> int:
     next_eval = (trainer.env_steps // eval_every) * eval_every if curve else 0
     bar = tqdm(total=steps, initial=min(trainer.env_steps, steps), unit="step", unit_scale=True,
                disable=args.no_progress, dynamic_ncols=True, desc=name)
-    stats: dict[str, float] = {}
     status = 0
     try:
         while trainer.env_steps < steps:
@@ -175,15 +174,11 @@ def run(args: argparse.Namespace) -> int:
             s = trainer.iteration()
             bar.update(min(trainer.env_steps, steps) - min(before, steps))
             if "train/return" in s:
-                stats = s
                 if writer:
                     for k, v in s.items():
                         writer.add_scalar(k, v, trainer.env_steps)
-                el = time.perf_counter() - t0
-                bar.set_postfix_str(f"{(trainer.env_steps - before) and bar.format_dict['rate'] or 0:.0f}/s "
-                                    f"ret {s['train/return']:.1f} feas {s['train/feasible']:.2f} "
-                                    f"P {s['train/power_w']:.0f}W", refresh=False)
-                _ = el
+                bar.set_postfix_str(f"return {s['train/return']:.1f} feasible {s['train/feasible']:.2f} "
+                                    f"power {s['train/power_w']:.0f} W", refresh=False)
             now = time.perf_counter()
             if now - last_ckpt >= args.checkpoint_every:
                 save(final=False)
@@ -207,5 +202,4 @@ def run(args: argparse.Namespace) -> int:
         print(f"{out}: {trainer.env_steps} slot-steps, {trainer.updates} updates, "
               f"{wall0 + time.perf_counter() - t0:.0f} s; held-out return {last['return']:.2f}, "
               f"feasible {last['feasible']:.3f}, power {last['power_w']:.1f} W, EE {last['ee']:.4f}")
-    _ = stats
     return status

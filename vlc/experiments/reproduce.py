@@ -28,6 +28,7 @@ ADDRESS``, optional extra). A rerun with the same configuration does no work.
 from __future__ import annotations
 
 import argparse
+import functools
 import hashlib
 import json
 import logging
@@ -74,8 +75,11 @@ class Preset:
     name: str
     profiles: tuple[str, ...] = PROFILES
     leds: tuple[int, ...] = (1, 10, 20)
-    tasks: int = 20
-    oracle_tasks: int = 4
+    tasks: int = 20  # held-out tasks per Table I run
+    sweep_tasks: int = 10  # per run of Figs. 3-5
+    oracle_tasks: int = 4  # per oracle run (Table I and sweeps), see oracle_tasks_by_profile
+    oracle_tasks_by_profile: dict[str, int] = field(default_factory=lambda: {"paper": 2})
+    reuse_committed_ppo: bool = True  # models/ppo_<profile>_n<N>_k<K>.zip when present
     n_slots: int | None = None  # None: the profile's L
     ppo_steps: int = 100_000
     seed: int = 2026
@@ -85,7 +89,9 @@ class Preset:
     oracle_sweep_profiles: tuple[str, ...] = ("physical",)  # the oracle is too slow at K = 30
     # OracleAllocator options per profile (a cheaper hover search where a slot costs seconds)
     oracle_kwargs: dict[str, dict[str, Any]] = field(default_factory=lambda: {
-        "paper": {"replan_m": 10.0, "hover_kwargs": {"grid_xy": 3, "grid_z": 2, "refine_iters": 3,
+        "physical": {"replan_m": 5.0, "hover_kwargs": {"grid_xy": 3, "grid_z": 2, "refine_iters": 3,
+                                                       "led_swaps": False}},
+        "paper": {"replan_m": 15.0, "hover_kwargs": {"grid_xy": 3, "grid_z": 2, "refine_iters": 2,
                                                      "led_swaps": False}}})
     users: dict[str, tuple[int, ...]] = field(default_factory=lambda: {"paper": (5, 10, 15, 20, 25, 30)})
     user_factors: tuple[float, ...] = (0.25, 0.5, 1.0, 1.5, 2.0)
@@ -96,11 +102,12 @@ class Preset:
 _CHEAP_ORACLE: dict[str, Any] = {"replan_m": 1e9, "hover_kwargs": {
     "grid_xy": 2, "grid_z": 1, "refine_iters": 0, "led_swaps": False}}
 PRESETS: dict[str, Preset] = {
-    "smoke": Preset(name="smoke", tasks=3, oracle_tasks=1, n_slots=6, ppo_steps=2048,
+    "smoke": Preset(name="smoke", tasks=3, sweep_tasks=2, oracle_tasks=1, oracle_tasks_by_profile={},
+                    n_slots=6, ppo_steps=2048,
                     users={"paper": (10, 30)}, user_factors=(0.5, 1.0), p_max_factors=(0.5, 1.0),
                     r_min_factors=(0.5, 1.0), oracle_sweep_profiles=(),
                     oracle_kwargs={"physical": _CHEAP_ORACLE, "paper": _CHEAP_ORACLE}),
-    "full": Preset(name="full"),
+    "full": Preset(name="full", ppo_steps=50_000),
 }
 
 
@@ -113,9 +120,11 @@ def _digest_files(paths: Sequence[Path]) -> str:
     return h.hexdigest()[:16]
 
 
+@functools.cache
 def code_digest(policy: str) -> str:
     """Content hash of the physics, the environment, the evaluation and the allocator's code:
-    a change in any of them invalidates cached results."""
+    a change in any of them invalidates cached results. Taken once per process (a run uses
+    the code it started with)."""
     vlc_dir = REPO_ROOT / "vlc"
     files = [vlc_dir / f for f in PHYSICS_FILES]
     files += [vlc_dir / "experiments" / "evaluate.py"]
@@ -261,7 +270,10 @@ def plan_evals(preset: Preset, ppo_models: dict[tuple[str, int], str]) -> tuple[
     notes: list[str] = []
 
     def add(prof: str, label: str, params: SystemParams, group: str, x: float | None) -> None:
-        tasks = preset.oracle_tasks if label == "oracle" else preset.tasks
+        if label == "oracle":
+            tasks = preset.oracle_tasks_by_profile.get(prof, preset.oracle_tasks)
+        else:
+            tasks = preset.tasks if group == "table" else preset.sweep_tasks
         if label in (*LEARNED, "ppo"):
             found = _learned_spec(label, params, ppo_models)
             if found is None:
@@ -475,6 +487,20 @@ def make_figures(report: dict[str, Any], out_dir: Path) -> dict[str, list[str]]:
     return made
 
 
+def _condense(notes: Sequence[str]) -> list[str]:
+    """Group "prof: no X model for N=n, K=k (group)" notes by profile and policy."""
+    import re
+
+    groups: dict[str, list[str]] = {}
+    for note in notes:
+        m = re.match(r"(\w+): no (\S+) model for (N=\d+, K=\d+) \((.*)\)$", note)
+        if not m:
+            groups.setdefault(note, [])
+            continue
+        groups.setdefault(f"{m.group(1)}: no {m.group(2)} model", []).append(f"{m.group(3)} ({m.group(4)})")
+    return [k if not v else f"{k} for " + "; ".join(sorted(set(v))) for k, v in groups.items()]
+
+
 def render_markdown(report: dict[str, Any]) -> str:
     """results.md: every number of ours beside the paper's."""
     pre = report["preset"]
@@ -486,7 +512,8 @@ def render_markdown(report: dict[str, Any]) -> str:
         f"- wall time: {report['wall_s']:.0f} s ; runs: {report['runs']['executed']} executed, "
         f"{report['runs']['cached']} from cache, {report['runs']['failed']} failed ; workers: {report['workers']}",
         f"- held-out task seed: {pre['seed']} (stream `SeedSequence(({pre['seed']}, EVAL_STREAM))`), "
-        f"{pre['tasks']} tasks per run ({pre['oracle_tasks']} for the oracle), "
+        f"{pre['tasks']} tasks per Table I run, {pre['sweep_tasks']} per sweep run, oracle "
+        f"{pre['oracle_tasks']} ({', '.join(f'{k}: {v}' for k, v in pre['oracle_tasks_by_profile'].items()) or 'all profiles'}); "
         f"L = {pre['n_slots'] or 'profile'} slots; PPO {pre['ppo_steps']} steps, seed {pre['seed']}",
         "- intervals: 95 % Student-t over tasks for means; paired percentile bootstrap (2000 resamples) "
         "for % changes",
@@ -494,7 +521,13 @@ def render_markdown(report: dict[str, Any]) -> str:
         "",
     ]
     if report.get("notes"):
-        lines += ["Runs that could not be planned:", ""] + [f"- {n}" for n in report["notes"]] + [""]
+        lines += ["Runs that could not be planned (no model):", ""] + [f"- {n}" for n in _condense(report["notes"])] + [""]
+    ppo = report.get("ppo") or {}
+    if ppo:
+        lines += ["PPO models:", ""] + [
+            f"- {k.replace('|', ', N=')}: {'committed ' if v.get('committed') else 'trained here '}"
+            f"`{Path(v['path']).name}`" + (f", {v['total_steps']} steps" if v.get("total_steps") else "")
+            + (f" (`{v['command']}`)" if v.get("command") else "") for k, v in ppo.items()] + [""]
     if report.get("failed"):
         lines += ["Runs that failed:", ""] + [f"- {k}: {v}" for k, v in report["failed"].items()] + [""]
     for prof, d in report["profiles"].items():
@@ -512,6 +545,18 @@ def render_markdown(report: dict[str, Any]) -> str:
                 cell = row.get(str(n))
                 pv = paper[(1, 10, 20).index(n)] if paper and n in (1, 10, 20) else None
                 cells += [_fmt(cell["ee"]) if cell else "n/a", f"{pv:g}" if pv is not None else "-"]
+            lines.append(f"| {pol} | " + " | ".join(cells) + " |")
+        lines += ["", "The same runs with EE_tx = sum rate / (P_led + P_cir) (propulsion excluded), beside the "
+                  "paper's Table I:", "",
+                  "| scheme | " + " | ".join(f"N={n} ours EE_tx | N={n} paper" for n in leds) + " |",
+                  "|---|" + "---|---|" * len(leds)]
+        for pol, row in d["table1"].items():
+            paper = PAPER_TABLE1.get(pol)
+            cells = []
+            for n in leds:
+                cell = row.get(str(n))
+                pv = paper[(1, 10, 20).index(n)] if paper and n in (1, 10, 20) else None
+                cells += [_fmt(cell["ee_tx"]) if cell else "n/a", f"{pv:g}" if pv is not None else "-"]
             lines.append(f"| {pol} | " + " | ".join(cells) + " |")
         lines += ["", "Same runs, other metrics (mean [95 % CI]):", "",
                   "| scheme | N | sum rate [bit/s/Hz] | P_tot [W] | P_led+P_cir [W] | EE_tx [bit/J/Hz] | "
@@ -617,13 +662,19 @@ def reproduce(preset: Preset, out: Path, *, workers: int = 2, ray_address: str |
 
     # 1. PPO training
     from vlc.alloc.ppo import PPOConfig
+    from vlc.alloc.ppo import committed_path as ppo_committed_path
 
     ppo_cfg = {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(PPOConfig()).items()}
     train_cfgs, train_keys = [], []
+    reused: dict[tuple[str, int], Path] = {}
     if "ppo" in preset.table_policies:
         for prof in preset.profiles:
             for n in preset.leds:
                 params = preset_params(prof, preset, n_leds=n)
+                committed = ppo_committed_path(params)
+                if preset.reuse_committed_ppo and committed.exists():
+                    reused[(prof, n)] = committed
+                    continue
                 stem = f"ppo_{prof}_n{n}_k{params.comm.n_users}_s{preset.ppo_steps}"
                 train_cfgs.append({"kind": "train_ppo", "params": params.to_dict(), "steps": preset.ppo_steps,
                                    "seed": preset.seed, "ppo": ppo_cfg, "code": code_digest("ppo"),
@@ -640,6 +691,11 @@ def reproduce(preset: Preset, out: Path, *, workers: int = 2, ray_address: str |
                             progress=progress, desc="train PPO")
     tally(st)
     ppo_runs = {k: r for k, r in zip(train_keys, train_res, strict=True) if r is not None}
+    for k, path in reused.items():
+        meta = path.with_suffix(".json")
+        blob = json.loads(meta.read_text()) if meta.exists() else {}
+        ppo_runs[k] = {"path": str(path), "history": blob.get("history") or None, "committed": True,
+                       "total_steps": blob.get("total_steps"), "command": blob.get("command")}
     ppo_models = {k: r["path"] for k, r in ppo_runs.items()}
 
     # 2. evaluations
@@ -659,7 +715,8 @@ def reproduce(preset: Preset, out: Path, *, workers: int = 2, ray_address: str |
         "command": command, "date": now, "machine": _machine(), "workers": workers if ray_address is None else f"ray {ray_address}",
         "notes": notes, "failed": failed,
         "paper": {"table1": PAPER_TABLE1, "headlines": {k: v[0] for k, v in PAPER_HEADLINES.items()}},
-        "ppo": {f"{p}|{n}": {"path": r["path"], "wall_s": r.get("wall_s")} for (p, n), r in ppo_runs.items()},
+        "ppo": {f"{p}|{n}": {k: r.get(k) for k in ("path", "wall_s", "committed", "total_steps", "command")}
+                for (p, n), r in ppo_runs.items()},
         "profiles": assemble(preset, jobs, results, ppo_runs),
     }
     report["runs"] = totals

@@ -95,3 +95,23 @@ def test_committed_models_load_for_their_parameters(params):
         p = params.with_(led={"n_leds": int(n[1:])}, comm={"n_users": int(k[1:])})
         pol = load_policy(f, p)
         assert pol.algo == algo
+
+
+@pytest.mark.parametrize("mode", ["structured", "full"])
+def test_numpy_decide_equals_batched_torch_decode(params, mode):
+    """decide() (numpy, batch 1) gives the allocation the batched training code gives."""
+    actor = _actor(params, mode)
+    from vlc.alloc.policy import PolicyAllocator
+
+    pol = PolicyAllocator(actor, params, action_mode=mode, algo="sac")
+    env = BatchedUavVlcEnv(params, 1, action_mode=mode, seed=3)
+    env.reset()
+    for _ in range(25):
+        obs = env.observation(0)
+        a, b = pol.decide(obs), pol.decide_torch(obs)
+        np.testing.assert_array_equal(a.led_mask, b.led_mask)
+        np.testing.assert_allclose(a.precoder_a, b.precoder_a, rtol=2e-4, atol=1e-7)
+        np.testing.assert_allclose(a.velocity_wish_m_s, b.velocity_wish_m_s, rtol=1e-4, atol=1e-5)
+        if mode == "structured":
+            np.testing.assert_array_equal(a.sic_order, b.sic_order)
+        env.step(torch.rand(1, env.act_dim) * 2 - 1)

@@ -66,5 +66,7 @@ def test_smoke_preset_end_to_end_and_cached_rerun(tmp_path):
     # rerun: everything from the cache, nothing executed
     rep2 = reproduce(preset, out, workers=2, progress=False, clock=time.perf_counter, now="test")
     assert rep2["runs"]["executed"] == 0
-    assert rep2["runs"]["cached"] == rep["runs"]["executed"]
+    assert rep2["runs"]["failed"] == 0
+    # every run is found (a config shared by the table and a sweep is run once, found twice)
+    assert rep2["runs"]["cached"] >= rep["runs"]["executed"]
     assert json.loads((out / "results.json").read_text())["profiles"] == data["profiles"]
