@@ -133,7 +133,9 @@ def bench_oracle(repeats: int) -> list[tuple[str, float, str]]:
     h = los_gain(hv.position_m, task.user_pos0_m, led_directions(N, pp.optics.led_tilt_deg), pp.optics)
     mask, order = hv.result.led_mask, hv.result.order
     note = "feasible" if hv.feasible else "infeasible (margin solve included)"
+    print(f"  oracle instance ready ({note})", flush=True)
     for be, reps in (("clarabel", repeats), ("cvxpy", max(3, repeats // 3)), ("casadi", 3)):
+        print(f"  timing solve_slot backend {be} ...", flush=True)
         solve_slot(h, mask, order, pp, backend=be)  # build / compile once
         t = median_time(lambda be=be: solve_slot(h, mask, order, pp, backend=be), reps, warmup=1)
         r = solve_slot(h, mask, order, pp, backend=be)

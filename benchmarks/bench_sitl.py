@@ -106,7 +106,7 @@ class Client(asyncio.DatagramProtocol):
 
 async def run_one(speedup: float, window_s: float) -> dict[str, Any]:
     proc = subprocess.Popen(
-        [sys.executable, "-m", "sitl_mock", "-v", "--flavor", "px4", "--mavlink", "udpin://127.0.0.1:0",
+        [sys.executable, "-m", "sitl_mock", "--flavor", "px4", "--mavlink", "udpin://127.0.0.1:0",
          "--speedup", str(speedup), "--ready-after", "1", "--param", "MPC_TKO_SPEED=3"],
         stdout=subprocess.PIPE, text=True, cwd=ROOT)
     try:
@@ -184,12 +184,15 @@ def write_doc(rows: list[dict[str, Any]], cmd: str) -> str:
         f"(loaded: load average {os.getloadavg()[0]:.1f} at the end), Python {platform.python_version()}. "
         "Mock and client are separate processes on the same 2 cores.",
         "",
-        "| requested speedup | achieved RTF | still OFFBOARD | setpoints (sim Hz) | mock CPU (% of a core) | sustained |",
-        "|---:|---:|:---:|---:|---:|:---:|",
+        "| requested speedup | achieved RTF | still OFFBOARD | setpoints (sim Hz) | mock CPU (% of a core) "
+        "| sim s per mock CPU s | sustained |",
+        "|---:|---:|:---:|---:|---:|---:|:---:|",
     ]
     for r in rows:
+        per_cpu = r["rtf"] / (r["cpu_pct"] / 100.0) if r["cpu_pct"] > 0 else float("nan")
         lines.append(f"| {r['speedup']:g} | {r['rtf']:.1f} | {'yes' if r['offboard'] else 'no'} | "
-                     f"{r['sp_rate_sim_hz']:.1f} | {r['cpu_pct']:.1f} | {'yes' if r['sustained'] else 'no'} "
+                     f"{r['sp_rate_sim_hz']:.1f} | {r['cpu_pct']:.1f} | {per_cpu:.0f} | "
+                     f"{'yes' if r['sustained'] else 'no'} "
                      f"{r.get('note', '')}|")
     lines += ["", f"Highest sustained real-time factor (OFFBOARD kept, >= 95 % of the request): "
               f"**{best:.0f}x** (goal >= 50x); highest achieved factor at all: {best_any:.0f}x."]
@@ -220,7 +223,8 @@ def main() -> int:
             r = asyncio.run(run_one(s, window))
         except (AssertionError, TimeoutError) as exc:  # record, go on
             r = {"speedup": s, "rtf": float("nan"), "offboard": False, "cpu_pct": float("nan"),
-                 "sp_rate_sim_hz": float("nan"), "sustained": False, "note": str(exc)[:80]}
+                 "sp_rate_sim_hz": float("nan"), "sustained": False,
+                 "note": f"({type(exc).__name__}: {str(exc)[:60]})"}
         print(f"speedup {s:g}: RTF {r['rtf']:.1f}, offboard {r['offboard']}, CPU {r['cpu_pct']:.1f} %, "
               f"setpoints {r['sp_rate_sim_hz']:.1f} Hz sim, sustained {r['sustained']}", flush=True)
         rows.append(r)

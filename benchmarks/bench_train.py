@@ -5,6 +5,8 @@
     python benchmarks/bench_train.py adapt     # meta-adaptation vs SAC on unseen tasks
     python benchmarks/bench_train.py sb3       # wall time to a return goal vs Stable-Baselines3 SAC
     python benchmarks/bench_train.py models    # models/README.md from the policy files' records
+    python benchmarks/bench_train.py order     # first- vs second-order meta-gradient
+    python benchmarks/bench_train.py modes     # full-W vs structured action, same SAC budget
 
 Every evaluation is on held-out tasks (``vlc.alloc.train.heldout_tasks``: a seed stream no
 training run draws). Results go to ``docs/figures/*.png`` and ``docs/bench_train_*.md``.
@@ -311,6 +313,72 @@ def _sb3_return(model: Any, params: Any, tasks: list[Any], mode: str) -> float:
     return float(np.mean(tot))
 
 
+# ----------------------------------------------------------------------------- first vs second order
+def order(args: argparse.Namespace) -> None:
+    """First- vs second-order MAML: time per meta-update and held-out return after equal steps."""
+    from vlc.alloc.meta_sac import MetaSACConfig, MetaSACTrainer, meta_update
+
+    params = _params(args.profile, args.n)
+    tasks = heldout_tasks(params, args.eval_tasks)
+    lines = ["# Meta-SAC: first- vs second-order meta-gradient", "",
+             f"Command: `python benchmarks/bench_train.py order --n {args.n} --steps {args.steps}`; {_now()}; {STAMP}.", "",
+             f"N = {args.n}, K = {params.comm.n_users}; the default MetaSACConfig except first_order; same seed, "
+             f"same {args.steps} slot-steps each; held-out return of the deterministic policy on {args.eval_tasks} tasks.", "",
+             "| gradient | ms per meta-update (median) | wall [s] | meta-updates | held-out return | feasible | P_tot [W] |",
+             "|---|---:|---:|---:|---:|---:|---:|"]
+    for fo in (True, False):
+        cfg = MetaSACConfig(first_order=fo)
+        tr = MetaSACTrainer(params, cfg, seed=0)
+        t0 = time.perf_counter()
+        while tr.env_steps < args.steps:
+            tr.iteration()
+        wall = time.perf_counter() - t0
+        # time the meta-update alone on the trainer's own buffers
+        ms = []
+        for _ in range(30):
+            pick = torch.randperm(cfg.n_tasks)[: cfg.meta_batch]
+            sup = tr.buffers.sample(pick, cfg.support_size)
+            qry = tr.buffers.sample(pick, cfg.query_size)
+            te = time.perf_counter()
+            meta_update(tr.agent, sup, qry, cfg)
+            ms.append(1e3 * (time.perf_counter() - te))
+        ev = evaluate_on_tasks(tr.agent.actor, params, tasks, cfg.action_mode, seed=1)
+        lines.append(f"| {'first order' if fo else 'second order (torch.func)'} | {statistics.median(ms):.1f} | "
+                     f"{wall:.0f} | {tr.updates} | {float(ev['return'].mean()):.2f} | "
+                     f"{float(ev['feasible'].mean()):.3f} | {float(ev['power_w'].mean()):.1f} |")
+        print(lines[-1], flush=True)
+    Path("docs/bench_train_order.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+# ----------------------------------------------------------------------------- action modes
+def modes(args: argparse.Namespace) -> None:
+    """The paper's full-W action vs the structured one: SAC, same budget, same seed."""
+    from vlc.alloc.sac import SACTrainer
+
+    params = _params(args.profile, args.n)
+    tasks = heldout_tasks(params, args.eval_tasks)
+    lines = ["# Action modes: full W (the paper) vs structured (per-user SINR margins on matched beams)", "",
+             f"Command: `python benchmarks/bench_train.py modes --n {args.n} --steps {args.steps}`; {_now()}; {STAMP}.", "",
+             f"SAC with the default SACConfig, seed 0, {args.steps} slot-steps each; held-out return of the deterministic "
+             f"policy on {args.eval_tasks} tasks (greedy on the same tasks for scale).", "",
+             "| action mode | action size | wall [s] | held-out return | feasible | P_tot [W] | EE [bit/J/Hz] |",
+             "|---|---:|---:|---:|---:|---:|---:|"]
+    for mode in ("full", "structured"):
+        tr = SACTrainer(params, SACConfig(action_mode=mode), seed=0)  # type: ignore[arg-type]
+        t0 = time.perf_counter()
+        while tr.env_steps < args.steps:
+            tr.iteration()
+        ev = evaluate_on_tasks(tr.agent.actor, params, tasks, mode, seed=1)
+        lines.append(f"| {mode} | {tr.n_act} | {time.perf_counter() - t0:.0f} | {float(ev['return'].mean()):.2f} | "
+                     f"{float(ev['feasible'].mean()):.3f} | {float(ev['power_w'].mean()):.1f} | {float(ev['ee'].mean()):.4f} |")
+        print(lines[-1], flush=True)
+    g = _greedy_on(params, tasks)
+    lines.append(f"| greedy (reference) | - | - | - | {g['feasible']:.3f} | {g['p_tot']:.1f} | {g['ee']:.4f} |")
+    Path("docs/bench_train_modes.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
 # ----------------------------------------------------------------------------- models/README.md
 def models_readme(args: argparse.Namespace) -> None:
     """models/README.md from the policy files' own records (command, seed, budget, result)."""
@@ -343,7 +411,8 @@ def models_readme(args: argparse.Namespace) -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("what", choices=("curves", "quality", "adapt", "sb3", "models"))
+    ap.add_argument("what", choices=("curves", "quality", "adapt", "sb3", "models", "order", "modes"))
+    ap.add_argument("--steps", type=int, default=60_000, help="order: slot-steps per variant")
     ap.add_argument("--profile", default="physical")
     ap.add_argument("--leds", type=int, nargs="+", default=[1, 10, 20])
     ap.add_argument("--n", type=int, default=10)
@@ -361,7 +430,8 @@ def main() -> None:
     from vlc._backend import tune_allocator_for_batches
 
     tune_allocator_for_batches()
-    {"curves": curves, "quality": quality, "adapt": adaptation, "sb3": sb3, "models": models_readme}[args.what](args)
+    {"curves": curves, "quality": quality, "adapt": adaptation, "sb3": sb3, "models": models_readme,
+     "order": order, "modes": modes}[args.what](args)
 
 
 if __name__ == "__main__":

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import asyncio
 import time
-from contextlib import AbstractAsyncContextManager
 
 
 class Clock:
@@ -42,7 +41,7 @@ class Clock:
         """Sleep until ``now() >= t_s``."""
         await self.sleep(t_s - self.now())
 
-    def timeout(self, dt_s: float) -> AbstractAsyncContextManager[None]:
+    def timeout(self, dt_s: float) -> asyncio.Timeout:
         """``async with clock.timeout(3.0):`` - raises TimeoutError after 3 mission seconds."""
         return asyncio.timeout(max(0.0, dt_s) / self.speedup)
 

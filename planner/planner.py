@@ -93,10 +93,11 @@ class Planner:
         config.home_m). slots_left: slots until the mission ends (home must be reached by
         then). wish_vel_m_s [n, 3] | [3] m/s: wished slot-mean velocities, row i for slot i,
         the last row held for later slots; slot 0 is tracked with weight w_vel, later slots
-        with w_vel * w_tail (the allocator decides slot by slot); norms clamped to V_max. wish_pos_m [n, 3] | [3] m: wished
-        positions, row i for node i+1; a single [3] wish is a goal for every node; clamped into
-        the box with margin. Both may be given. acc_m_s2 [3]: optional current acceleration;
-        penalises a jerk at the start.
+        with w_vel * w_tail (the allocator decides slot by slot); norms clamped to V_max.
+        wish_pos_m [n, 3] | [3] m: wished positions, row i for node i+1; a single [3] wish
+        is a goal for every node; clamped into the box with margin. Both may be given.
+        acc_m_s2 [3]: optional current acceleration; penalises a jerk at the start.
+        warm_start: False forgets the previous solution first (a cold solve).
 
         Returns a Trajectory over min(slots_left, H) slots. When home cannot be reached in
         slots_left slots, returns the fastest flyable return with ``fastest_return=True``.
@@ -133,7 +134,6 @@ class Planner:
         if not warm_start:
             self._warm = None
         H = cfg.horizon_slots
-        total_ms = 0.0
         if surely_unreachable(q0, v0, home, slots, cfg):
             log.info("home unreachable in %d slots from %s: fastest return", slots, q0.tolist())
             return self._solve(FASTEST, q0, v0, home, slots, None, None, a_prev, 0.0,

@@ -30,7 +30,6 @@ from sitl_mock import transport
 from sitl_mock.modes import (
     DEFAULT_HOME,
     DEFAULT_LINKS,
-    HEALTH_NAMES,
     PX4_OFFBOARD_LOSS_ACTIONS,
     Behaviour,
     Flavor,
@@ -39,33 +38,21 @@ from sitl_mock.modes import (
     mode_by_name,
 )
 from sitl_mock.parameters import ParamError, ParamTable
+from sitl_mock.telemetry import (
+    _AP_STREAM_GROUPS,
+    ARDUPILOT_DEFAULT_RATES_HZ,
+    HEALTH_BITS,
+    PX4_DEFAULT_RATES_HZ,
+    TelemetryMixin,
+)
 from sitl_mock.vehicle import Battery, PointMass, Target, VehicleLimits
 
 log = logging.getLogger(__name__)
 client_log = logging.getLogger("sitl_mock.clients")  # one line when a client appears or is lost
 
-EARTH_RADIUS_M = 6378137.0
 SIGNING_EPOCH_S = 1420070400  # 2015-01-01, the MAVLink signing timestamp origin
 CLIENT_LOST_WALL_S = 3.0
 _SUBSTEPS_PER_YIELD = 5  # at most 0.1 s of sim between two looks at the sockets
-
-# SYS_STATUS sensor bits
-S_GYRO = mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO
-S_ACCEL = mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
-S_MAG = mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG
-S_BARO = mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
-S_GPS = mavlink.MAV_SYS_STATUS_SENSOR_GPS
-S_RC = mavlink.MAV_SYS_STATUS_SENSOR_RC_RECEIVER
-S_AHRS = mavlink.MAV_SYS_STATUS_AHRS
-S_MOTORS = mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
-S_FENCE = mavlink.MAV_SYS_STATUS_GEOFENCE
-S_BATTERY = mavlink.MAV_SYS_STATUS_SENSOR_BATTERY
-S_PREARM = mavlink.MAV_SYS_STATUS_PREARM_CHECK
-HEALTH_BITS: dict[str, int] = {
-    "gyro": S_GYRO, "accel": S_ACCEL, "mag": S_MAG, "baro": S_BARO, "gps": S_GPS,
-    "rc": S_RC, "battery": S_BATTERY, "prearm": S_PREARM, "ahrs": S_AHRS,
-}
-assert set(HEALTH_BITS) == set(HEALTH_NAMES)
 
 # MAV_RESULT
 ACCEPTED = mavlink.MAV_RESULT_ACCEPTED
@@ -80,33 +67,6 @@ IN_AIR = mavlink.MAV_LANDED_STATE_IN_AIR
 TAKEOFF = mavlink.MAV_LANDED_STATE_TAKEOFF
 LANDING = mavlink.MAV_LANDED_STATE_LANDING
 
-# ArduPilot REQUEST_DATA_STREAM groups -> messages the mock can produce
-_AP_STREAM_GROUPS: dict[int, tuple[int, ...]] = {
-    mavlink.MAV_DATA_STREAM_RAW_SENSORS: (),
-    mavlink.MAV_DATA_STREAM_EXTENDED_STATUS: (1, 24),  # SYS_STATUS, GPS_RAW_INT
-    mavlink.MAV_DATA_STREAM_POSITION: (33, 32),  # GLOBAL_POSITION_INT, LOCAL_POSITION_NED
-    mavlink.MAV_DATA_STREAM_EXTRA1: (30,),  # ATTITUDE
-    mavlink.MAV_DATA_STREAM_EXTRA2: (74,),  # VFR_HUD
-    mavlink.MAV_DATA_STREAM_EXTRA3: (2, 147),  # SYSTEM_TIME, BATTERY_STATUS
-}
-
-# PX4 streams these at once on every link (Hz); ArduCopter streams nothing but HEARTBEAT.
-PX4_DEFAULT_RATES_HZ: dict[int, float] = {
-    0: 1.0,  # HEARTBEAT
-    1: 2.0,  # SYS_STATUS
-    2: 1.0,  # SYSTEM_TIME
-    24: 2.0,  # GPS_RAW_INT
-    30: 10.0,  # ATTITUDE
-    31: 10.0,  # ATTITUDE_QUATERNION
-    32: 10.0,  # LOCAL_POSITION_NED
-    33: 10.0,  # GLOBAL_POSITION_INT
-    74: 4.0,  # VFR_HUD
-    85: 4.0,  # POSITION_TARGET_LOCAL_NED (only while OFFBOARD)
-    147: 1.0,  # BATTERY_STATUS
-    242: 0.5,  # HOME_POSITION
-    245: 2.0,  # EXTENDED_SYS_STATE
-}
-ARDUPILOT_DEFAULT_RATES_HZ: dict[int, float] = {0: 1.0}
 
 
 class MockError(ValueError):
@@ -226,6 +186,7 @@ class _Peer:
     sysid: int = 0
     compid: int = 0
     lost: bool = False
+    rejected: int = 0  # frames its parser rejected for their signature, so far
 
 
 class _LinkState:
@@ -252,7 +213,7 @@ class _LinkState:
             self.next_due[msg_id] = now
 
 
-class MockAutopilot:
+class MockAutopilot(TelemetryMixin):
     """A MAVLink vehicle with a PX4 or ArduCopter personality.
 
     Use ``async with MockAutopilot(MockConfig(...)) as mock:`` or ``await mock.start()`` /
@@ -472,7 +433,9 @@ class MockAutopilot:
             self._after_physics(t)
         except Exception:  # a flight loop never dies on a bug in one branch
             self.counters["handler_errors"] += 1
-            log.exception("sitl_mock tick failed")
+            n = self.counters["handler_errors"]
+            if n <= 5 or n % 1000 == 0:  # do not flood the log at 50 Hz x speedup
+                log.exception("sitl_mock tick failed (%d so far)", n)
         self._emit_streams(t)
 
     def _supervise(self, t: float) -> None:
@@ -513,7 +476,7 @@ class MockAutopilot:
                 if self.flavor is Flavor.PX4:
                     self._px4_failsafe({1: 5, 2: 3, 3: 4, 5: 6, 6: 7}.get(act, 5))
                 else:
-                    self._set_mode(mode_by_name(self.flavor, "LAND" if act == 5 else "RTL"))
+                    self._failsafe_to("LAND" if act == 5 else "RTL")
         self._check_fence()
 
     def _px4_failsafe(self, action: int) -> None:
@@ -521,7 +484,18 @@ class MockAutopilot:
         if action in (6, 7):
             self._disarm("failsafe")
             return
-        self._set_mode(mode_by_name(self.flavor, PX4_OFFBOARD_LOSS_ACTIONS.get(action, "AUTO.LOITER")))
+        self._failsafe_to(PX4_OFFBOARD_LOSS_ACTIONS.get(action, "AUTO.LOITER"))
+
+    def _failsafe_to(self, name: str) -> None:
+        """Switch mode for a failsafe, never undoing a more conservative one in progress:
+        a landing stays a landing, a return only gives way to a landing."""
+        target = mode_by_name(self.flavor, name)
+        current = self.mode.behaviour
+        if current is Behaviour.LAND and target != self.mode:
+            return
+        if current is Behaviour.RTL and target.behaviour is not Behaviour.LAND:
+            return
+        self._set_mode(target)
 
     def _check_battery(self) -> None:
         frac = self.vehicle.battery.fraction
@@ -537,9 +511,9 @@ class MockAutopilot:
             if self.vehicle.on_ground or not self.armed:
                 return
             if level >= 2 and act in (1, 3) and not (act == 3 and level == 3):
-                self._set_mode(mode_by_name(self.flavor, "AUTO.RTL"))
+                self._failsafe_to("AUTO.RTL")
             elif (level >= 2 and act == 2) or (level == 3 and act == 3):
-                self._set_mode(mode_by_name(self.flavor, "AUTO.LAND"))
+                self._failsafe_to("AUTO.LAND")
         else:
             cap = self.params["BATT_CAPACITY"]
             remaining_mah = cap * frac
@@ -552,7 +526,7 @@ class MockAutopilot:
             act = int(self.params["BATT_FS_CRT_ACT" if level == 2 else "BATT_FS_LOW_ACT"])
             if self.vehicle.on_ground or not self.armed or act == 0:
                 return
-            self._set_mode(mode_by_name(self.flavor, "LAND" if act == 1 else "RTL"))
+            self._failsafe_to("LAND" if act == 1 else "RTL")
 
     def _check_fence(self) -> None:
         p = self.vehicle.pos_m
@@ -578,12 +552,12 @@ class MockAutopilot:
                 if act == 4:
                     self._disarm("geofence termination")
                 elif target:
-                    self._set_mode(mode_by_name(self.flavor, target))
+                    self._failsafe_to(target)
             else:
                 act = int(self.params["FENCE_ACTION"])
                 target = {1: "RTL", 2: "LAND", 3: "RTL", 4: "BRAKE", 5: "LAND"}.get(act)
                 if target:
-                    self._set_mode(mode_by_name(self.flavor, target))
+                    self._failsafe_to(target)
         elif self._fence_breached and inside:
             self._fence_breached = False
 
@@ -735,7 +709,6 @@ class MockAutopilot:
         self._flew_since_arm = False
         self.statustext(6, "Disarming motors" if self.flavor is Flavor.ARDUPILOT else f"Disarmed: {why}")
         log.info("disarmed: %s", why)
-        self._send_heartbeat_now()
 
     def _set_mode(self, mode: Mode) -> None:
         if mode == self.mode:
@@ -828,9 +801,9 @@ class MockAutopilot:
             return
         sig = peer.parser.signing
         rejected = sig.reject_count  # each rejected frame once (bad signature or unsigned)
-        if rejected != getattr(peer, "_rej", 0):
-            self.counters["rx_rejected_signature"] += rejected - getattr(peer, "_rej", 0)
-            peer._rej = rejected  # type: ignore[attr-defined]
+        if rejected != peer.rejected:
+            self.counters["rx_rejected_signature"] += rejected - peer.rejected
+            peer.rejected = rejected
         for msg in msgs:
             mid = msg.get_msgId()
             if mid < 0:
@@ -891,8 +864,25 @@ class MockAutopilot:
         elif mid == mavlink.MAVLINK_MSG_ID_REQUEST_DATA_STREAM:
             if self._for_me(msg) and self.flavor is Flavor.ARDUPILOT:
                 self._handle_data_stream(ls, msg)
+        elif mid == mavlink.MAVLINK_MSG_ID_SET_MODE:
+            if msg.target_system == self.config.sysid:
+                self._handle_set_mode(msg)
         elif mid == mavlink.MAVLINK_MSG_ID_SETUP_SIGNING and self._for_me(msg):
             self._handle_setup_signing(msg)
+
+    def _handle_set_mode(self, msg: Any) -> None:
+        """Legacy SET_MODE message: as DO_SET_MODE, but never acknowledged (ArduCopter 4.7 in
+        the reference trace switches without an ACK)."""
+        if not msg.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            return
+        mode = mode_by_custom(self.flavor, msg.custom_mode)
+        if mode is None:
+            if self.flavor is Flavor.ARDUPILOT:
+                self.statustext(4, f"No such mode {msg.custom_mode}")
+            return
+        _, text = self._request_mode(mode)
+        if text:
+            self.statustext(2, text)
 
     # ------------------------------------------------------------------ commands
     def _handle_command(self, ls: _LinkState, msg: Any) -> None:
@@ -1234,231 +1224,6 @@ class MockAutopilot:
                 peer.lost = True
                 client_log.info("client %d/%d lost on %s", peer.sysid, peer.compid, ls.link.url)
 
-    # ------------------------------------------------------------------ message builders
-    def _build_fn(self, msg_id: int) -> Callable[[], Any] | None:
-        return self._builders.get(msg_id)
-
-    def _make_builders(self) -> dict[int, Callable[[], Any]]:
-        return {
-            0: self._msg_heartbeat, 1: self._msg_sys_status, 2: self._msg_system_time,
-            24: self._msg_gps_raw, 30: self._msg_attitude, 31: self._msg_attitude_q,
-            32: self._msg_local_position, 33: self._msg_global_position, 49: self._msg_origin,
-            74: self._msg_vfr_hud, 85: lambda: self._msg_position_target(None),
-            147: self._msg_battery, 148: self._msg_autopilot_version, 242: self._msg_home,
-            245: self._msg_ext_state,
-        }
-
-    def _build(self, msg_id: int, streaming: bool = False) -> Any:
-        fn = self._build_fn(msg_id)
-        if fn is None:
-            return None
-        if streaming:
-            if msg_id == 85 and not (self.flavor is Flavor.PX4 and self.mode.name == "OFFBOARD"):
-                return None
-            if msg_id in (32, 242, 49) and not self._was_ready:
-                return None  # no position estimate / home yet
-        elif msg_id in (242, 49) and not self._was_ready:
-            return None
-        return fn()
-
-    def _system_status(self) -> int:
-        if self.flavor is Flavor.ARDUPILOT and self._t < min(1.5, self.config.ready_after_s):
-            return mavlink.MAV_STATE_BOOT
-        if self._gcs_failsafe or self._battery_level >= 2:
-            return mavlink.MAV_STATE_CRITICAL
-        return mavlink.MAV_STATE_ACTIVE if (self.armed and not self.vehicle.on_ground) else mavlink.MAV_STATE_STANDBY
-
-    def _msg_heartbeat(self) -> Any:
-        armed = self.armed
-        if self.flavor is Flavor.PX4:
-            base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-            b = self.mode.behaviour
-            if b in (Behaviour.TAKEOFF, Behaviour.RTL, Behaviour.LAND) or self.mode.name == "AUTO.LOITER":
-                base |= mavlink.MAV_MODE_FLAG_AUTO_ENABLED | mavlink.MAV_MODE_FLAG_GUIDED_ENABLED | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
-            elif b is Behaviour.EXTERNAL:
-                base |= mavlink.MAV_MODE_FLAG_GUIDED_ENABLED | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
-            else:
-                base |= mavlink.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
-            autopilot = mavlink.MAV_AUTOPILOT_PX4
-        else:
-            # observed on ArduCopter: 81 disarmed, 89 disarmed in GUIDED/LAND or while booting, 217 armed
-            base = 81
-            if armed:
-                base = 217
-            elif self.mode.name in ("GUIDED", "LAND") or self._t < self.config.ready_after_s:
-                base = 89
-            autopilot = mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
-        if armed:
-            base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
-        return mavlink.MAVLink_heartbeat_message(
-            type=mavlink.MAV_TYPE_QUADROTOR, autopilot=autopilot, base_mode=base,
-            custom_mode=self.mode.custom_mode, system_status=self._system_status(), mavlink_version=3)
-
-    def _sensor_bits(self) -> tuple[int, int, int]:
-        present = S_GYRO | S_ACCEL | S_MAG | S_BARO | S_GPS | S_AHRS | S_MOTORS | S_BATTERY | S_PREARM
-        fence_on = (self.params["GF_MAX_HOR_DIST"] > 0 or self.params["GF_MAX_VER_DIST"] > 0) \
-            if self.flavor is Flavor.PX4 else bool(self.params["FENCE_ENABLE"])
-        if fence_on:
-            present |= S_FENCE
-        if "rc" in self.faults.failed_health:
-            present |= S_RC
-        enabled = present
-        health = present
-        if not self._was_ready:
-            health &= ~(S_GPS | S_AHRS)
-        for name in self.faults.failed_health:
-            health &= ~HEALTH_BITS[name]
-        if self._fence_breached:
-            health &= ~S_FENCE
-        if self._prearm_failures():
-            health &= ~S_PREARM
-        return present, enabled, health
-
-    def _msg_sys_status(self) -> Any:
-        present, enabled, health = self._sensor_bits()
-        bat = self.vehicle.battery
-        return mavlink.MAVLink_sys_status_message(
-            onboard_control_sensors_present=present, onboard_control_sensors_enabled=enabled,
-            onboard_control_sensors_health=health, load=150, voltage_battery=int(bat.voltage_v * 1000),
-            current_battery=int(bat.current_a * 100), battery_remaining=round(bat.fraction * 100),
-            drop_rate_comm=0, errors_comm=0, errors_count1=0, errors_count2=0, errors_count3=0,
-            errors_count4=0)
-
-    def _msg_system_time(self) -> Any:
-        return mavlink.MAVLink_system_time_message(
-            time_unix_usec=int((self._wall_start + self._t) * 1e6), time_boot_ms=self.time_boot_ms)
-
-    def _latlon(self) -> tuple[float, float, float]:
-        lat0, lon0, alt0 = self.config.home
-        n, e, d = self.vehicle.pos_m
-        lat = lat0 + math.degrees(n / EARTH_RADIUS_M)
-        lon = lon0 + math.degrees(e / (EARTH_RADIUS_M * math.cos(math.radians(lat0))))
-        return lat, lon, alt0 - d
-
-    def _ned_of(self, lat: float, lon: float) -> tuple[float, float]:
-        lat0, lon0, _ = self.config.home
-        n = math.radians(lat - lat0) * EARTH_RADIUS_M
-        e = math.radians(lon - lon0) * EARTH_RADIUS_M * math.cos(math.radians(lat0))
-        return n, e
-
-    def _msg_gps_raw(self) -> Any:
-        lat, lon, alt = self._latlon()
-        fix = "gps" not in self.faults.failed_health and self._was_ready
-        v = self.vehicle.vel_m_s
-        cog = (math.degrees(math.atan2(v[1], v[0])) % 360.0) * 100
-        return mavlink.MAVLink_gps_raw_int_message(
-            time_usec=int(self._t * 1e6), fix_type=3 if fix else 1, lat=int(lat * 1e7), lon=int(lon * 1e7),
-            alt=int(alt * 1000), eph=80 if fix else 9999, epv=120 if fix else 9999,
-            vel=int(math.hypot(v[0], v[1]) * 100), cog=int(cog), satellites_visible=12 if fix else 0)
-
-    def _msg_attitude(self) -> Any:
-        roll, pitch = self.vehicle.attitude()
-        return mavlink.MAVLink_attitude_message(
-            time_boot_ms=self.time_boot_ms, roll=roll, pitch=pitch, yaw=self.vehicle.yaw_rad,
-            rollspeed=0.0, pitchspeed=0.0, yawspeed=self.vehicle.yaw_rate_rad_s)
-
-    def _msg_attitude_q(self) -> Any:
-        roll, pitch = self.vehicle.attitude()
-        yaw = self.vehicle.yaw_rad
-        cr, sr = math.cos(roll / 2), math.sin(roll / 2)
-        cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
-        cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
-        return mavlink.MAVLink_attitude_quaternion_message(
-            time_boot_ms=self.time_boot_ms, q1=cr * cp * cy + sr * sp * sy, q2=sr * cp * cy - cr * sp * sy,
-            q3=cr * sp * cy + sr * cp * sy, q4=cr * cp * sy - sr * sp * cy, rollspeed=0.0, pitchspeed=0.0,
-            yawspeed=self.vehicle.yaw_rate_rad_s)
-
-    def _msg_local_position(self) -> Any:
-        p, v = self.vehicle.pos_m, self.vehicle.vel_m_s
-        return mavlink.MAVLink_local_position_ned_message(
-            time_boot_ms=self.time_boot_ms, x=p[0], y=p[1], z=p[2], vx=v[0], vy=v[1], vz=v[2])
-
-    def _msg_global_position(self) -> Any:
-        lat, lon, alt = self._latlon()
-        v = self.vehicle.vel_m_s
-        hdg = int((math.degrees(self.vehicle.yaw_rad) % 360.0) * 100)
-        return mavlink.MAVLink_global_position_int_message(
-            time_boot_ms=self.time_boot_ms, lat=int(lat * 1e7), lon=int(lon * 1e7), alt=int(alt * 1000),
-            relative_alt=int(-self.vehicle.pos_m[2] * 1000), vx=int(v[0] * 100), vy=int(v[1] * 100),
-            vz=int(v[2] * 100), hdg=hdg)
-
-    def _msg_vfr_hud(self) -> Any:
-        v = self.vehicle
-        gs = math.hypot(v.vel_m_s[0], v.vel_m_s[1])
-        w = self.faults.wind_ned_m_s
-        air = math.hypot(v.vel_m_s[0] - w[0], v.vel_m_s[1] - w[1])
-        return mavlink.MAVLink_vfr_hud_message(
-            airspeed=air, groundspeed=gs, heading=int(math.degrees(v.yaw_rad) % 360.0),
-            throttle=50 if (v.armed and not v.on_ground) else 0, alt=self._latlon()[2], climb=-v.vel_m_s[2])
-
-    def _msg_position_target(self, type_mask: int | None) -> Any:
-        sp = self._setpoint
-        pos = sp.pos_m if sp and sp.pos_m else (0.0, 0.0, 0.0)
-        vel = sp.vel_m_s if sp and sp.vel_m_s else (0.0, 0.0, 0.0)
-        acc = sp.acc_m_s2 if sp and sp.acc_m_s2 else (0.0, 0.0, 0.0)
-        if type_mask is None:
-            type_mask = 0
-            if not (sp and sp.pos_m):
-                type_mask |= 0b111
-            if not (sp and sp.vel_m_s):
-                type_mask |= 0b111000
-            if not (sp and sp.acc_m_s2):
-                type_mask |= 0b111000000
-        return mavlink.MAVLink_position_target_local_ned_message(
-            time_boot_ms=self.time_boot_ms, coordinate_frame=mavlink.MAV_FRAME_LOCAL_NED,
-            type_mask=type_mask, x=pos[0], y=pos[1], z=pos[2], vx=vel[0], vy=vel[1], vz=vel[2],
-            afx=acc[0], afy=acc[1], afz=acc[2], yaw=(sp.yaw_rad or 0.0) if sp else 0.0,
-            yaw_rate=(sp.yaw_rate_rad_s or 0.0) if sp else 0.0)
-
-    def _msg_battery(self) -> Any:
-        bat = self.vehicle.battery
-        cell_mv = int(bat.cell_voltage_v * 1000)
-        cells = [cell_mv] * 4 + [65535] * 6
-        full_s = bat.remaining_wh / max(bat.power_w, 1.0) * 3600.0
-        return mavlink.MAVLink_battery_status_message(
-            id=0, battery_function=mavlink.MAV_BATTERY_FUNCTION_ALL, type=mavlink.MAV_BATTERY_TYPE_LIPO,
-            temperature=32767, voltages=cells, current_battery=int(bat.current_a * 100),
-            current_consumed=int(bat.consumed_mah),
-            energy_consumed=int((bat.capacity_wh - bat.remaining_wh) * 3600 * 100),
-            battery_remaining=round(bat.fraction * 100), time_remaining=int(full_s),
-            charge_state=1 + min(self._battery_level, 3))
-
-    def _msg_autopilot_version(self) -> Any:
-        caps = (mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT
-                | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
-                | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
-                | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT)
-        if self.flavor is Flavor.PX4:
-            caps |= mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
-            version = (1 << 24) | (15 << 16) | (0 << 8) | 255  # 1.15.0 official
-        else:
-            caps |= mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
-            version = (4 << 24) | (7 << 16) | (0 << 8) | 0  # 4.7.0-dev
-        return mavlink.MAVLink_autopilot_version_message(
-            capabilities=caps, flight_sw_version=version, middleware_sw_version=0, os_sw_version=0,
-            board_version=0, flight_custom_version=[0] * 8, middleware_custom_version=[0] * 8,
-            os_custom_version=[0] * 8, vendor_id=0, product_id=0, uid=0x5157_0000 + self.config.sysid)
-
-    def _msg_home(self) -> Any:
-        lat, lon, alt = self.config.home
-        return mavlink.MAVLink_home_position_message(
-            latitude=int(lat * 1e7), longitude=int(lon * 1e7), altitude=int(alt * 1000), x=0.0, y=0.0, z=0.0,
-            q=[1.0, 0.0, 0.0, 0.0], approach_x=0.0, approach_y=0.0, approach_z=0.0,
-            time_usec=int(self._t * 1e6))
-
-    def _msg_origin(self) -> Any:
-        lat, lon, alt = self.config.home
-        return mavlink.MAVLink_gps_global_origin_message(
-            latitude=int(lat * 1e7), longitude=int(lon * 1e7), altitude=int(alt * 1000), time_usec=int(self._t * 1e6))
-
-    def _msg_ext_state(self) -> Any:
-        return mavlink.MAVLink_extended_sys_state_message(
-            vtol_state=mavlink.MAV_VTOL_STATE_UNDEFINED, landed_state=self.landed_state)
-
-    def _msg_param(self, name: str, index: int) -> Any:
-        return mavlink.MAVLink_param_value_message(
-            param_id=name.encode(), param_value=self.params.encode(name),
-            param_type=self.params.mav_type(name), param_count=len(self.params), param_index=index)
 
 
 def _finite(x: float, default: float) -> float:

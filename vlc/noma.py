@@ -94,7 +94,9 @@ def _check_order(order: Any, k: int) -> None:
 
 def _diag_gain(h: Any, w: Any) -> Any:
     """h_k^T A w_k for every k, [..., K] (without forming the [K, K] matrix)."""
-    return (h * w.swapaxes(-1, -2)).sum(-1) if not is_torch(h) else (h * w.transpose(-1, -2)).sum(-1)
+    if is_torch(h):  # a batched matmul beats the strided elementwise product on CPU
+        return torch.diagonal(h @ w, dim1=-2, dim2=-1)
+    return np.einsum("...kn,...nk->...k", h, w)
 
 
 def sinr(h_true: Any, precoder_a: Any, led_mask: Any, comm: CommParams, optics: OpticsParams,

@@ -56,7 +56,7 @@ async def fly(out: Path, *, flavor: str = "px4", link: str = "udp", slots: int =
               during: Any = None, mqtt: Any = None, users: Any = None,
               gcs: bool = False) -> tuple[FlightResult, Companion, MockProcess]:
     """One flight; ``during(comp, gcs)`` runs concurrently (fault injection)."""
-    extra = list(mock_args or [])
+    extra = ["--ready-after", "0.5", *(mock_args or [])]  # ready to arm sooner: shorter tests
     if gcs:
         extra += ["--mavlink", "udpin://127.0.0.1:0"]
     mock = MockProcess(mock_argv(flavor, speedup, link, extra), out / "mock.log")

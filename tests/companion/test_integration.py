@@ -6,6 +6,7 @@ import json
 import pytest
 from pymavlink import mavutil
 
+from companion.analyze import analyze
 from companion.records import read_journal
 
 from .flights import assert_within_limits, fly
@@ -17,8 +18,18 @@ pytestmark = pytest.mark.integration
 @pytest.mark.parametrize("link", ["udp", "pty"])
 async def test_complete_mission(tmp_path, flavor, link):
     # 8 slots with the users' hotspot reachable: the greedy allocator flies out and back.
-    result, comp, _ = await fly(tmp_path, flavor=flavor, link=link, slots=8)
+    # The UDP ArduPilot flight also runs MAVLink 2 signing on both ends: the mock drops
+    # unsigned or badly signed packets, so a completed mission means all of ours were signed.
+    signed = flavor == "ardupilot" and link == "udp"
+    key = "5a" * 32
+    (tmp_path / "key").write_text(key + "\n")
+    result, comp, _ = await fly(tmp_path, flavor=flavor, link=link, slots=8,
+                                mock_args=["--signing-key", key] if signed else [],
+                                cfg={"link": {"signing_key_file": str(tmp_path / "key")}} if signed else None)
     assert result.ok, result.summary.get("abort_reason")
+    if signed:
+        assert comp.link.mav.signing.goodsig_count > 0  # the mock signs too, and we checked it
+        assert comp.link.mav.signing.badsig_count == 0
     assert result.mission_complete and result.disarmed
     assert result.home_error_m < 1.0
     assert result.slots == 8 and len(comp.slot_records) == 8
@@ -69,9 +80,8 @@ async def test_demo_cli_writes_everything(tmp_path):
     only = tmp_path / "only"
     only.mkdir()
     (only / "flight.tlog").write_bytes((out / "flight.tlog").read_bytes())
-    r3 = subprocess.run([sys.executable, "-m", "companion", "analyze", str(only / "flight.tlog"), "--no-plots"],
-                        capture_output=True, text=True, timeout=120)
-    assert r3.returncode == 0, r3.stderr
+    analyze(only / "flight.tlog", plots=False)
     s3 = json.loads((only / "summary.json").read_text())
     assert s3["tlog"]["flavor"] == "px4" and s3["tlog"]["disarmed_at_end"] is True
     assert s3["home_error_m"] < 1.0 and s3["max_speed_m_s"] >= s["max_speed_m_s"] - 1e-9
+

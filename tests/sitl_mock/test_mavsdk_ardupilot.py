@@ -4,7 +4,6 @@ SYS_STATUS, takeoff goes through GUIDED, offboard.start sets GUIDED, offboard.st
 
 from __future__ import annotations
 
-import asyncio
 import math
 
 import pytest
@@ -23,14 +22,6 @@ from tests.sitl_mock.test_mavsdk_px4 import first
 SPEEDUP = 5.0
 
 
-async def until(pred, timeout_s: float) -> None:  # type: ignore[no-untyped-def]
-    """Wait (polling the in-process mock every 10 ms) until ``pred()`` holds."""
-    async def _poll() -> None:
-        while not pred():
-            await asyncio.sleep(0.01)
-    await asyncio.wait_for(_poll(), timeout_s)
-
-
 async def test_mavsdk_on_ardupilot_flavour_matches_reference(udp_port: int) -> None:
     cfg = MockConfig(flavor="ardupilot", links=(f"udpout://127.0.0.1:{udp_port}",), speedup=SPEEDUP,
                      ready_after_s=1.0, params={"LAND_SPEED": 150})
@@ -43,6 +34,8 @@ async def test_mavsdk_on_ardupilot_flavour_matches_reference(udp_port: int) -> N
             telemetry, action, offboard = TelemetryAsync(system), ActionAsync(system), OffboardAsync(system)
             await first(telemetry.subscribe_health(), lambda h: h.is_home_position_ok, 20.0)
             assert not await telemetry.health_all_ok()  # no SYS_STATUS stream was requested
+            # ArduCopter streams nothing unasked: ask for LOCAL_POSITION_NED (SET_MESSAGE_INTERVAL)
+            await telemetry.set_rate_position_velocity_ned(10.0)
             await action.set_takeoff_altitude(5.0)
             await action.arm()
             await action.takeoff()
@@ -51,8 +44,8 @@ async def test_mavsdk_on_ardupilot_flavour_matches_reference(udp_port: int) -> N
             await offboard.set_position_ned(PositionNedYaw(10.0, 0.0, -5.0, 0.0))
             await offboard.start()
             assert mock.mode.name == "GUIDED"
-            # MAVSDK re-subscribing does not re-request LOCAL_POSITION_NED from ArduPilot; watch the mock
-            await until(lambda: math.dist(mock.position_ned_m, (10.0, 0.0, -5.0)) < 0.3, 20.0)
+            await first(telemetry.subscribe_position_velocity_ned(),
+                        lambda pv: math.dist((pv.position.north_m, pv.position.down_m), (10.0, -5.0)) < 0.3, 20.0)
             await offboard.stop()
             assert mock.mode.name == "BRAKE"
             await action.land()

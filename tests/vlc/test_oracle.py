@@ -231,3 +231,27 @@ def test_bad_arguments():
         solve_slot(h, mask, None, p, backend="mosek")
     with pytest.raises(ValueError, match="user_pos_m"):
         search_hover(np.array([[np.nan, 0.0, 0.0]]), p)
+
+
+def test_robust_solution_holds_on_every_true_channel():
+    # Decisions made on h_hat = h + e with |e| <= delta |h| (E4): the robust SOCP must meet
+    # R_min on the true h for every draw; the nominal one sits exactly at R_min on h_hat
+    # and misses it on h for most draws.
+    p = physical()
+    users = np.array([[10.0, 5.0, 0.0], [14.0, 2.0, 0.0], [8.0, 9.0, 0.0], [12.0, 8.0, 0.0]])
+    h = los_gain(np.array([11.0, 6.0, 10.0]), users, led_directions(10, 30.0), p.optics)
+    rng = np.random.default_rng(9)
+    nominal_misses = 0
+    for _ in range(30):
+        h_hat = estimate(h, rng, p.optics)
+        rob = solve_position(h_hat, p, robust=True)
+        assert rob.feasible
+        m = evaluate_slot(h, h_hat, rob.precoder_a, rob.led_mask, rob.i_dc_a, p, order=rob.order)
+        assert m.violation[0] == 0.0 and m.feasible
+        nom = solve_position(h_hat, p)
+        mn = evaluate_slot(h, h_hat, nom.precoder_a, nom.led_mask, nom.i_dc_a, p, order=nom.order)
+        nominal_misses += int(mn.violation[0] > 1e-6)
+        assert rob.p_tx_w >= nom.p_tx_w - 1e-9  # robustness costs power
+    assert nominal_misses >= 15
+    with pytest.raises(ValueError, match="robust"):
+        solve_slot(h, initial_led_set(h, 5), None, p, backend="cvxpy", robust=True)

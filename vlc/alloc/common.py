@@ -163,19 +163,23 @@ class TaskReplayBuffer:
 
     def add(self, task: torch.Tensor, obs: torch.Tensor, act: torch.Tensor, rew: torch.Tensor,
             next_obs: torch.Tensor, done: torch.Tensor) -> None:
-        """Append transitions ``[B, *]`` whose task index is ``task [B]`` (long)."""
-        for t in torch.unique(task).tolist():
-            sel = task == t
-            n = int(sel.sum())
-            n_keep = min(n, self.capacity)
-            idx = (torch.arange(n_keep) + self.pos[t]) % self.capacity
-            self.obs[t, idx] = obs[sel][-n_keep:]
-            self.act[t, idx] = act[sel][-n_keep:]
-            self.rew[t, idx] = rew[sel][-n_keep:]
-            self.next_obs[t, idx] = next_obs[sel][-n_keep:]
-            self.done[t, idx] = done[sel][-n_keep:].float()
-            self.pos[t] = (self.pos[t] + n_keep) % self.capacity
-            self.size[t] = min(int(self.size[t]) + n_keep, self.capacity)
+        """Append transitions ``[B, *]`` whose task index is ``task [B]`` (long); vectorised."""
+        task = task.long()
+        order = torch.argsort(task, stable=True)
+        ts = task[order]
+        counts = torch.bincount(ts, minlength=self.n_tasks)
+        first = torch.cumsum(counts, 0) - counts  # index of each task's first row in ts
+        rank = torch.arange(len(ts)) - first[ts]  # position of the row within its task
+        keep = rank >= counts[ts] - self.capacity  # a task's last `capacity` rows of this call
+        order, ts, rank = order[keep], ts[keep], rank[keep]
+        slot = (self.pos[ts] + rank) % self.capacity
+        self.obs[ts, slot] = obs[order]
+        self.act[ts, slot] = act[order]
+        self.rew[ts, slot] = rew[order]
+        self.next_obs[ts, slot] = next_obs[order]
+        self.done[ts, slot] = done[order].float()
+        self.pos = (self.pos + counts) % self.capacity
+        self.size = torch.clamp(self.size + counts, max=self.capacity)
 
     def clear(self, task: int) -> None:
         """Forget task ``task``'s transitions (the task was replaced by a new one)."""

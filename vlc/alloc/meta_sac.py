@@ -47,15 +47,16 @@ from vlc.params import SystemParams
 class MetaSACConfig(SACConfig):
     """SAC's hyper-parameters plus the meta-learning ones."""
 
-    n_tasks: int = 16  # task pool, each with its own replay buffer
-    envs_per_task: int = 4  # missions flown per task in parallel
-    meta_batch: int = 4  # tasks per meta-update
-    support_size: int = 64  # |D_t^tr| per task per meta-update
-    query_size: int = 64  # |D_t^val|
+    n_tasks: int = 64  # task pool, each with its own replay buffer
+    updates_per_step: int = 1  # one meta-update (meta_batch x (support + query) = 512 samples) per env step
+    envs_per_task: int = 1  # missions flown per task in parallel
+    meta_batch: int = 8  # tasks per meta-update
+    support_size: int = 32  # |D_t^tr| per task per meta-update
+    query_size: int = 32  # |D_t^val|
     inner_lr: float = 1e-3  # SGD step of the inner update
     first_order: bool = True
-    task_capacity: int = 20_000  # transitions kept per task
-    refresh_tasks: int = 4  # tasks replaced by new ones after every mission
+    task_capacity: int = 3_000  # transitions kept per task (50 missions)
+    refresh_tasks: int = 2  # tasks replaced by new ones after every mission (a task lives ~32 missions)
 
     def __post_init__(self) -> None:
         super().__post_init__()

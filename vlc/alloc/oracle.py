@@ -436,15 +436,22 @@ def _casadi_problem(n: int, k: int, inv_sqrt_gamma: float, sic_check: bool, cons
 
 def solve_slot(h: Any, led_mask: Any, order: Any, params: SystemParams, *,
                backend: str = "clarabel", consistent_order: bool = False,
-               margin_on_failure: bool = True) -> OracleResult:
+               margin_on_failure: bool = True, robust: bool = False) -> OracleResult:
     """Minimise the transmit power for channel ``h`` [K, N] (estimate or truth), LED set
-    ``led_mask`` [N] and SIC ``order`` [K] (None: :func:`default_order`).
+    ``led_mask`` [N] and SIC order ``order`` [K] (None: :func:`default_order`).
 
     The DC bias is the hybrid dimming's I_DC for ``params.led.dimming_eta``; the mask
     should hold N_a LEDs (C8), otherwise the result says C8 fails (it is still solved).
+    ``robust=True`` (Clarabel backend only) treats ``h`` as the estimate h_hat and meets C1
+    for every true channel within the CSI bound |h - h_hat| <= delta |h| (E4): with
+    rho = delta / (1 - delta), the signal is bounded below by
+    h_hat^T w_k - rho |h_hat|^T |w_k| and each interference amplitude above by
+    |h_hat^T w_i| + rho |h_hat|^T |w_i|.
     """
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+    if robust and backend != "clarabel":
+        raise ValueError(f"robust=True needs backend 'clarabel', got {backend!r}")
     h, mask, order = _validate_inputs(h, led_mask, order, params)
     led, comm, optics = params.led, params.comm, params.optics
     k, n_leds = h.shape
@@ -482,6 +489,8 @@ def solve_slot(h: Any, led_mask: Any, order: Any, params: SystemParams, *,
     g = (c * swing / math.sqrt(comm.noise_var_a2)) * h[order][:, mask]  # [K, N_a]
     inv_sqrt_gamma = 1.0 / math.sqrt(gamma)
     sic = comm.sic_check
+    delta = optics.csi_error_rel
+    rho = delta / (1.0 - delta) if robust else 0.0
 
     def to_w(u: np.ndarray) -> np.ndarray:
         w = np.zeros((n_leds, k))
@@ -489,7 +498,7 @@ def solve_slot(h: Any, led_mask: Any, order: Any, params: SystemParams, *,
         return w
 
     if backend == "clarabel":
-        status, u, _, t = _solve_clarabel(g, budget, inv_sqrt_gamma, False, sic, consistent_order)
+        status, u, _, t = _solve_clarabel(g, budget, inv_sqrt_gamma, False, sic, consistent_order, rho)
     elif backend == "cvxpy":
         status, u, t = _cvxpy_problem(n_a, k, inv_sqrt_gamma, sic, consistent_order).solve(g, budget)
     else:
@@ -500,7 +509,7 @@ def solve_slot(h: Any, led_mask: Any, order: Any, params: SystemParams, *,
         log.debug("oracle SOCP: %s", status)
         return result(status if status.startswith("error") else "infeasible", zero_w, -math.inf, t, 1)
     # infeasible: maximise the noise margin s (always feasible: U = 0, s = 0)
-    status2, u2, s, t2 = _solve_clarabel(g, budget, inv_sqrt_gamma, True, sic, consistent_order)
+    status2, u2, s, t2 = _solve_clarabel(g, budget, inv_sqrt_gamma, True, sic, consistent_order, rho)
     if status2 != "solved" or u2 is None:
         return result(f"error: margin problem {status2}", zero_w, -math.inf, t + t2, 2)
     margin_db = 20.0 * math.log10(s) if s > 0 else -math.inf
@@ -508,7 +517,7 @@ def solve_slot(h: Any, led_mask: Any, order: Any, params: SystemParams, *,
 
 
 def noise_margin_db(h: Any, led_mask: Any, order: Any, params: SystemParams, *,
-                    consistent_order: bool = False) -> float:
+                    consistent_order: bool = False, robust: bool = False) -> float:
     """Largest factor (in dB, 20 log10 s*) by which the noise amplitude could grow with C1-C3
     still satisfiable for this channel h [K, N], LED set and SIC order; < 0 when infeasible.
 
@@ -531,8 +540,10 @@ def noise_margin_db(h: Any, led_mask: Any, order: Any, params: SystemParams, *,
     budget = (comm.p_max_w - p_cir - p_dc) / (led.v_led_v * led.zeta_amp * swing) if led.zeta_amp > 0 else 1e9
     c = optics.responsivity_a_per_w * optics.eo_efficiency_w_per_a
     g = (c * swing / math.sqrt(comm.noise_var_a2)) * h[order][:, mask]
+    delta = optics.csi_error_rel
     status, _, s, _ = _solve_clarabel(g, min(budget, float(n_a)), 1.0 / math.sqrt(gamma), True,
-                                      comm.sic_check, consistent_order)
+                                      comm.sic_check, consistent_order,
+                                      delta / (1.0 - delta) if robust else 0.0)
     if status != "solved":
         return math.nan
     return 20.0 * math.log10(s) if s > 0 else -math.inf
@@ -549,7 +560,8 @@ def _with_position(res: OracleResult, pos: np.ndarray | None, n_solves: int) -> 
 
 def solve_position(h: np.ndarray, params: SystemParams, *, backend: str = "clarabel",
                    consistent_order: bool = False, swap_rounds: int = 2, swap_width: int = 3,
-                   orders: tuple[str, ...] = ("norm", "max"), margin_on_failure: bool = True) -> OracleResult:
+                   orders: tuple[str, ...] = ("norm", "max"), margin_on_failure: bool = True,
+                   robust: bool = False) -> OracleResult:
     """Best LED set and SIC order for one channel h [K, N] (one UAV position).
 
     LED set: :func:`initial_led_set`, then up to ``swap_rounds`` rounds of first-improvement
@@ -571,7 +583,7 @@ def solve_position(h: np.ndarray, params: SystemParams, *, backend: str = "clara
                 continue
             tried.append(o)
             r = solve_slot(h, mask, o, params, backend=backend, consistent_order=consistent_order,
-                           margin_on_failure=margin_on_failure)
+                           margin_on_failure=margin_on_failure, robust=robust)
             solves += r.n_solves
             if best is None or r.score() < best.score():
                 best = r
@@ -709,7 +721,8 @@ def search_hover(user_pos_m: Any, params: SystemParams, *, backend: str = "clara
 class OracleAllocator:
     """Optimisation reference with the allocator interface (``decide(Observation)``).
 
-    Each slot: the SOCP with LED search at the current position on the estimated CSI;
+    Each slot: the SOCP with LED search at the current position on the estimated CSI,
+    robust to the CSI error bound by default (so C1 holds on the true channel);
     when user positions are reported, the best hover position is searched (re-used while
     the users move less than ``replan_m``) and the velocity wish points there, unless the
     mission must head home to be back in time.
@@ -718,12 +731,15 @@ class OracleAllocator:
     name = "oracle"
 
     def __init__(self, params: SystemParams, *, backend: str = "clarabel",
-                 consistent_order: bool = False, replan_m: float = 2.0,
+                 consistent_order: bool = False, replan_m: float = 2.0, robust: bool = True,
                  hover_kwargs: dict[str, Any] | None = None):
         if backend not in BACKENDS:
             raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+        if robust and backend != "clarabel":
+            raise ValueError(f"robust=True needs backend 'clarabel', got {backend!r}")
         self.params = params
         self.backend = backend
+        self.robust = robust
         self.consistent_order = consistent_order
         self.replan_m = float(replan_m)
         self.hover_kwargs = dict(hover_kwargs or {})
@@ -750,7 +766,13 @@ class OracleAllocator:
         p = self.params
         f = p.flight
         h_hat = np.asarray(observation.csi_hat, float)
-        res = solve_position(h_hat, p, backend=self.backend, consistent_order=self.consistent_order)
+        res = solve_position(h_hat, p, backend=self.backend, consistent_order=self.consistent_order,
+                             robust=self.robust)
+        if self.robust and not res.feasible:  # no robust solution: the nominal one does better
+            nominal = solve_position(h_hat, p, backend=self.backend,
+                                     consistent_order=self.consistent_order)
+            if nominal.score() < res.score():
+                res = nominal
         self.last_result = res
         pos = np.asarray(observation.uav_pos_m, float)
         home = np.asarray(f.home_m, float)

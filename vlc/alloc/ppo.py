@@ -223,8 +223,9 @@ def train_ppo(params: SystemParams, total_steps: int, *, seed: int = 0, cfg: PPO
     from stable_baselines3.common.callbacks import BaseCallback
 
     cfg = cfg or PPOConfig()
-    if total_steps < cfg.n_envs * cfg.n_steps:
-        raise ValueError(f"total_steps={total_steps} is below one rollout ({cfg.n_envs * cfg.n_steps})")
+    rollout = cfg.n_envs * cfg.n_steps
+    if total_steps < rollout:
+        raise ValueError(f"total_steps={total_steps} is below one rollout ({rollout})")
     torch.set_num_threads(1)
     with _isolated_global_rng():
         env = _vec_env_class()(params, cfg.n_envs, cfg.action_mode, seed)
@@ -235,7 +236,7 @@ def train_ppo(params: SystemParams, total_steps: int, *, seed: int = 0, cfg: PPO
 
         class _Progress(BaseCallback):
             def _on_step(self) -> bool:
-                if on_progress is not None and self.num_timesteps % (cfg.n_envs * cfg.n_steps) == 0:
+                if on_progress is not None and self.num_timesteps % rollout == 0:
                     on_progress(int(self.num_timesteps), int(total_steps))
                 return True
 

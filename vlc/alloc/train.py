@@ -4,7 +4,9 @@
         --out models/meta-sac_physical_n10_k4.pt
 
 Shows a progress bar (slot-steps/s, training return, feasible fraction, power), evaluates
-the deterministic policy on held-out tasks every ``--eval-every`` slot-steps, writes
+the deterministic policy on held-out tasks every ``--eval-every`` slot-steps (and on a
+separate set of validation tasks: the policy file is the snapshot with the best
+validation return, so the held-out numbers stay unbiased), writes
 TensorBoard scalars (``--logdir``, default ``runs/<name>``), checkpoints every
 ``--checkpoint-every`` seconds (``runs/<name>/checkpoint.pt``; ``--resume`` continues from
 it) and writes the policy file ``OUT`` plus the
@@ -15,6 +17,7 @@ file are written before exiting with status 130.
 from __future__ import annotations
 
 import argparse
+import copy
 import dataclasses
 import json
 import logging
@@ -26,6 +29,7 @@ from typing import Any
 log = logging.getLogger(__name__)
 
 EVAL_SEED = 20_261_213  # held-out tasks: never drawn by a training run (different stream)
+VAL_SEED = 31_415_926  # validation tasks: pick the best snapshot (kept apart from the held-out ones)
 PRESETS = ("default", "smoke")
 
 
@@ -77,6 +81,16 @@ def _configs(args: argparse.Namespace) -> tuple[Any, int, int, int]:
     return cfg, args.steps or steps, args.eval_every or every, args.eval_tasks or n_eval
 
 
+def validation_tasks(params: Any, n: int) -> list[Any]:
+    """Tasks used only to select the best snapshot of a run (not for reporting)."""
+    import numpy as np
+
+    from vlc.env import sample_task
+
+    rng = np.random.default_rng(VAL_SEED)
+    return [sample_task(rng, params) for _ in range(n)]
+
+
 def heldout_tasks(params: Any, n: int) -> list[Any]:
     """The ``n`` held-out evaluation tasks (a fixed seed stream no training run uses)."""
     import numpy as np
@@ -113,6 +127,7 @@ def run(args: argparse.Namespace) -> int:
     curve_path = out.with_suffix(".json")
     trainer: Any = SACTrainer(params, cfg, args.seed) if args.algo == "sac" else MetaSACTrainer(params, cfg, args.seed)
     curve: list[dict[str, float]] = []
+    best: dict[str, Any] = {}
     wall0 = 0.0
     if args.resume and ckpt.is_file():
         blob = torch.load(ckpt, map_location="cpu", weights_only=False)
@@ -121,6 +136,7 @@ def run(args: argparse.Namespace) -> int:
                              "delete it or drop --resume")
         trainer.load_state_dict(blob["trainer"])
         curve, wall0 = list(blob.get("curve", [])), float(blob.get("wall_s", 0.0))
+        best = dict(blob.get("best", {}))
         log.info("resumed %s at %d slot-steps", ckpt, trainer.env_steps)
         print(f"resumed from {ckpt} at {trainer.env_steps} slot-steps", file=sys.stderr)
     writer = None
@@ -128,13 +144,21 @@ def run(args: argparse.Namespace) -> int:
         from torch.utils.tensorboard import SummaryWriter
         writer = SummaryWriter(str(args.logdir or Path("runs") / name / "tb"))
     eval_tasks = heldout_tasks(params, n_eval)
+    val_tasks = validation_tasks(params, max(4, n_eval // 2))
     command = "uav-vlc train " + " ".join(sys.argv[2:]) if sys.argv[1:2] == ["train"] else " ".join(sys.argv)
 
     def evaluate() -> dict[str, float]:
         ev = evaluate_on_tasks(trainer.policy_actor(), params, eval_tasks, cfg.action_mode, seed=EVAL_SEED)
+        val = float(evaluate_on_tasks(trainer.policy_actor(), params, val_tasks, cfg.action_mode,
+                                      seed=VAL_SEED)["return"].mean())
         row = {"env_steps": trainer.env_steps, "episodes": trainer.episodes, "updates": trainer.updates,
-               "wall_s": wall0 + time.perf_counter() - t0, **{k: float(v.mean()) for k, v in ev.items()}}
+               "wall_s": wall0 + time.perf_counter() - t0, **{k: float(v.mean()) for k, v in ev.items()},
+               "val_return": val}
         curve.append(row)
+        if not best or val > best["val_return"]:  # snapshot selected on validation tasks only
+            best.update(val_return=val, row=row, actor=copy.deepcopy(trainer.policy_actor().state_dict()),
+                        critic=copy.deepcopy(trainer.agent.critic.state_dict()),
+                        log_alpha=trainer.agent.log_alpha.item())
         if writer:
             for k in ("return", "feasible", "power_w", "ee"):
                 writer.add_scalar(f"eval/{k}", row[k], trainer.env_steps)
@@ -142,7 +166,7 @@ def run(args: argparse.Namespace) -> int:
 
     def save(final: bool) -> None:
         blob = {"algo": args.algo, "params": params.to_dict(), "trainer": trainer.state_dict(), "curve": curve,
-                "wall_s": wall0 + time.perf_counter() - t0, "config": dataclasses.asdict(cfg)}
+                "wall_s": wall0 + time.perf_counter() - t0, "config": dataclasses.asdict(cfg), "best": best}
         tmp = ckpt.with_suffix(".tmp")
         ckpt.parent.mkdir(parents=True, exist_ok=True)
         torch.save(blob, tmp)
@@ -150,10 +174,16 @@ def run(args: argparse.Namespace) -> int:
         info = {"command": command, "seed": args.seed, "env_steps": trainer.env_steps,
                 "updates": trainer.updates, "wall_s": round(blob["wall_s"], 1), "final": final,
                 "config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(cfg).items()},
-                "eval": curve[-1] if curve else None}
-        save_policy(out, trainer.policy_actor(), params, algo=args.algo, action_mode=cfg.action_mode,
-                    hidden=cfg.hidden, info=info, critic=trainer.agent.critic,
-                    log_alpha=trainer.agent.log_alpha.item())
+                "eval": best["row"] if best else (curve[-1] if curve else None),
+                "selected": "best validation return" if best else "last"}
+        actor, critic, log_alpha = trainer.policy_actor(), trainer.agent.critic, trainer.agent.log_alpha.item()
+        if best:  # the policy file is the snapshot with the best validation return
+            actor, critic = copy.deepcopy(actor), copy.deepcopy(critic)
+            actor.load_state_dict(best["actor"])
+            critic.load_state_dict(best["critic"])
+            log_alpha = best["log_alpha"]
+        save_policy(out, actor, params, algo=args.algo, action_mode=cfg.action_mode,
+                    hidden=cfg.hidden, info=info, critic=critic, log_alpha=log_alpha)
         curve_path.write_text(json.dumps({"info": info, "curve": curve}, indent=1))
 
     t0 = time.perf_counter()
@@ -198,8 +228,9 @@ def run(args: argparse.Namespace) -> int:
         if writer:
             writer.close()
     if status == 0:
-        last = curve[-1]
+        last = best["row"] if best else curve[-1]
         print(f"{out}: {trainer.env_steps} slot-steps, {trainer.updates} updates, "
-              f"{wall0 + time.perf_counter() - t0:.0f} s; held-out return {last['return']:.2f}, "
+              f"{wall0 + time.perf_counter() - t0:.0f} s; selected snapshot at {last['env_steps']} slot-steps: "
+              f"held-out return {last['return']:.2f}, "
               f"feasible {last['feasible']:.3f}, power {last['power_w']:.1f} W, EE {last['ee']:.4f}")
     return status

@@ -102,8 +102,11 @@ def make_allocator(spec: str, params: SystemParams, *, seed: int = 0,
     if spec == "ppo" or spec.endswith(".zip"):
         from vlc.alloc.ppo import load_ppo
 
-        return load_ppo(spec, params)
-    if spec in ("meta-sac", "sac") or Path(spec).exists():
+        try:
+            return load_ppo(spec, params)
+        except FileNotFoundError as exc:
+            raise EvaluationError(str(exc)) from exc
+    if spec in ("meta-sac", "sac") or spec.endswith((".pt", ".pth")) or Path(spec).exists():
         try:
             from vlc.alloc.policy import load_allocator
         except ImportError as exc:

@@ -84,7 +84,9 @@ def plot_table_bars(rows: dict[str, dict[int, tuple[float, float, float]]], pape
     names = list(rows)
     width = 0.8 / max(len(leds), 1)
     for j, n in enumerate(leds):
-        xs, ms, errs = [], [], [[], []]
+        xs: list[float] = []
+        ms: list[float] = []
+        errs: list[list[float]] = [[], []]
         for i, name in enumerate(names):
             m, lo, hi = rows[name].get(n, (math.nan, math.nan, math.nan))
             xs.append(i + (j - (len(leds) - 1) / 2) * width)

@@ -79,6 +79,7 @@ class Preset:
     sweep_tasks: int = 10  # per run of Figs. 3-5
     oracle_tasks: int = 4  # per oracle run (Table I and sweeps), see oracle_tasks_by_profile
     oracle_tasks_by_profile: dict[str, int] = field(default_factory=lambda: {"paper": 2})
+    oracle_sweep_tasks: int = 3  # per oracle run in Figs. 3-5
     reuse_committed_ppo: bool = True  # models/ppo_<profile>_n<N>_k<K>.zip when present
     n_slots: int | None = None  # None: the profile's L
     ppo_steps: int = 100_000
@@ -103,6 +104,7 @@ _CHEAP_ORACLE: dict[str, Any] = {"replan_m": 1e9, "hover_kwargs": {
     "grid_xy": 2, "grid_z": 1, "refine_iters": 0, "led_swaps": False}}
 PRESETS: dict[str, Preset] = {
     "smoke": Preset(name="smoke", tasks=3, sweep_tasks=2, oracle_tasks=1, oracle_tasks_by_profile={},
+                    oracle_sweep_tasks=1,
                     n_slots=6, ppo_steps=2048,
                     users={"paper": (10, 30)}, user_factors=(0.5, 1.0), p_max_factors=(0.5, 1.0),
                     r_min_factors=(0.5, 1.0), oracle_sweep_profiles=(),
@@ -162,7 +164,7 @@ def model_history(model_path: Path | None) -> list[dict[str, float]] | None:
     curve = blob.get("curve") if isinstance(blob, dict) else None
     if not isinstance(curve, list):
         return None
-    out = []
+    out: list[dict[str, float]] = []
     for row in curve:
         if not isinstance(row, dict):
             continue
@@ -261,7 +263,7 @@ def _learned_spec(label: str, params: SystemParams, ppo_models: dict[tuple[str, 
     model = committed_model(label, params)
     if model is None:
         return None
-    return label, file_digest(model)
+    return str(model), file_digest(model)  # the file itself, so digest and weights agree
 
 
 def plan_evals(preset: Preset, ppo_models: dict[tuple[str, int], str]) -> tuple[list[EvalJob], list[str]]:
@@ -270,7 +272,9 @@ def plan_evals(preset: Preset, ppo_models: dict[tuple[str, int], str]) -> tuple[
     notes: list[str] = []
 
     def add(prof: str, label: str, params: SystemParams, group: str, x: float | None) -> None:
-        if label == "oracle":
+        if label == "oracle" and group != "table":
+            tasks = preset.oracle_sweep_tasks
+        elif label == "oracle":
             tasks = preset.oracle_tasks_by_profile.get(prof, preset.oracle_tasks)
         else:
             tasks = preset.tasks if group == "table" else preset.sweep_tasks
@@ -440,7 +444,7 @@ def make_figures(report: dict[str, Any], out_dir: Path) -> dict[str, list[str]]:
         note = f"profile {prof}; mean and 95 % CI over held-out tasks; preset {report['preset']['name']}"
         # Table I bars
         leds = report["preset"]["leds"]
-        rows = {}
+        rows: dict[str, dict[int, tuple[float, float, float]]] = {}
         for pol, row in d["table1"].items():
             rows[pol] = {}
             for n in leds:
@@ -448,7 +452,8 @@ def make_figures(report: dict[str, Any], out_dir: Path) -> dict[str, list[str]]:
                 if cell:
                     e = cell["ee"]
                     rows[pol][n] = (e["mean"], e["low"], e["high"])
-        p = plot_table_bars(rows, PAPER_TABLE1 if 1 in leds else {}, leds, ylabel="EE [bit/J/Hz]",
+        paper_rows: dict[str, Sequence[float]] = dict(PAPER_TABLE1) if list(leds) == [1, 10, 20] else {}
+        p = plot_table_bars(rows, paper_rows, leds, ylabel="EE [bit/J/Hz]",
                             title=f"Table I: average EE ({prof} profile); stars: paper's printed values",
                             path=fig_dir / f"table1_ee_{prof}.png", note=note)
         files.append(str(p.relative_to(out_dir)))
@@ -513,7 +518,8 @@ def render_markdown(report: dict[str, Any]) -> str:
         f"{report['runs']['cached']} from cache, {report['runs']['failed']} failed ; workers: {report['workers']}",
         f"- held-out task seed: {pre['seed']} (stream `SeedSequence(({pre['seed']}, EVAL_STREAM))`), "
         f"{pre['tasks']} tasks per Table I run, {pre['sweep_tasks']} per sweep run, oracle "
-        f"{pre['oracle_tasks']} ({', '.join(f'{k}: {v}' for k, v in pre['oracle_tasks_by_profile'].items()) or 'all profiles'}); "
+        f"{pre['oracle_tasks']} ({', '.join(f'{k}: {v}' for k, v in pre['oracle_tasks_by_profile'].items()) or 'all profiles'}) "
+        f"in Table I and {pre['oracle_sweep_tasks']} in sweeps; "
         f"L = {pre['n_slots'] or 'profile'} slots; PPO {pre['ppo_steps']} steps, seed {pre['seed']}",
         "- intervals: 95 % Student-t over tasks for means; paired percentile bootstrap (2000 resamples) "
         "for % changes",
@@ -671,7 +677,7 @@ def reproduce(preset: Preset, out: Path, *, workers: int = 2, ray_address: str |
         for prof in preset.profiles:
             for n in preset.leds:
                 params = preset_params(prof, preset, n_leds=n)
-                committed = ppo_committed_path(params)
+                committed = MODELS_DIR / ppo_committed_path(params).name
                 if preset.reuse_committed_ppo and committed.exists():
                     reused[(prof, n)] = committed
                     continue

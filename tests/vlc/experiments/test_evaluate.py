@@ -54,6 +54,11 @@ def test_cli_json_and_errors(capsys):
     assert main(["evaluate", "--policy", "greedy", "--leds", "0", "--no-progress"]) == 2
     assert "n_leds" in capsys.readouterr().err
     assert main(["evaluate", "--policy", "greedy", "--tasks", "0", "--no-progress"]) == 2
+    capsys.readouterr()
+    assert main(["evaluate", "--policy", "/nonexistent/x.zip", "--no-progress"]) == 2
+    assert "no PPO model at /nonexistent/x.zip" in capsys.readouterr().err
+    assert main(["evaluate", "--policy", "/nonexistent/x.pt", "--no-progress"]) == 2
+    assert "does not exist" in capsys.readouterr().err
 
 
 def test_reproduce_ray_without_ray_is_a_clear_error(tmp_path, capsys):

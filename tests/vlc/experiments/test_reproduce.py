@@ -3,10 +3,12 @@ rerun that does no work. Not the paper's values: the smoke preset is tiny."""
 
 import json
 import math
+import shutil
 import time
 
 import pytest
 
+from vlc.experiments import reproduce as repro_mod
 from vlc.experiments.reproduce import PRESETS, TABLE_POLICIES, reproduce
 
 
@@ -27,7 +29,15 @@ def _finite_summaries(obj, path=""):
 
 
 @pytest.mark.timeout(240)
-def test_smoke_preset_end_to_end_and_cached_rerun(tmp_path):
+def test_smoke_preset_end_to_end_and_cached_rerun(tmp_path, monkeypatch):
+    # A snapshot of the committed models, so that models being retrained elsewhere during the
+    # test cannot change the configuration between the two runs.
+    snap = tmp_path / "models"
+    if repro_mod.MODELS_DIR.is_dir():
+        shutil.copytree(repro_mod.MODELS_DIR, snap, ignore=shutil.ignore_patterns("*.tmp"))
+    else:
+        snap.mkdir()
+    monkeypatch.setattr(repro_mod, "MODELS_DIR", snap)
     preset = PRESETS["smoke"]
     out = tmp_path / "repro"
     t0 = time.perf_counter()
