@@ -93,7 +93,7 @@ def render(r: dict, cmd: str) -> str:
         f"| setpoint interval, p99 | {r['sp_p99_ms']:.1f} ms | <= 60 ms |",
         f"| setpoint interval, max | {r['sp_max_ms']:.1f} ms | |",
         f"| setpoint rate | {r['sp_rate_hz']:.2f} Hz | 20 Hz |",
-        f"| companion CPU (user+sys / wall) | {r['cpu_pct']:.1f} % of one core | < 25 % |",
+        f"| companion CPU (user+sys / wall; this process with its allocator and planner threads, the mock not counted) | {r['cpu_pct']:.1f} % of one core | < 25 % |",
         f"| decision latency p50 / p99 | {r['decision_p50']:.2f} / {r['decision_p99']:.2f} ms | slot budget 300 ms |",
         f"| planning latency p50 / p99 | {r['planner_p50']:.1f} / {r['planner_p99']:.1f} ms | < 1 slot (1000 ms) |",
         f"| allocator fallbacks / failsafes | {r['fallbacks'] or 'none'} / {r['failsafes'] or 'none'} | none |",

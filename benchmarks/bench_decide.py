@@ -41,7 +41,7 @@ def main() -> None:
             pol = load_allocator(args.algo, params)
             src = "committed model"
         except PolicyError:
-            actor = Actor(observation_dim(params), action_dim(params, "structured"), (128, 128))
+            actor = Actor(observation_dim(params), action_dim(params, "structured"), (64, 64))
             pol = PolicyAllocator(actor, params, action_mode="structured", algo=args.algo)
             src = "untrained actor (no committed model)"
         assert isinstance(pol, PolicyAllocator)

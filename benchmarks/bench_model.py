@@ -87,9 +87,6 @@ def bench_evaluate(repeats: int) -> list[tuple[str, float]]:
             evaluate_slot(h[b], hh[b], w[b], mask[b], i_dc, p, pos_m=pos[b], vel_m_s=vel[b],
                           prev_vel_m_s=vel[b], validate=validate)
 
-    torch.set_num_threads(1)
-    rows.append(("numpy per-slot loop, validate=True (1 thread)", n_loop / median_time(lambda: loop(True), max(3, repeats // 5))))
-    rows.append(("numpy per-slot loop, validate=False (1 thread)", n_loop / median_time(lambda: loop(False), max(3, repeats // 5))))
     t = [torch.tensor(a, dtype=torch.float32) for a in (h, hh, w, mask, pos, vel)]
 
     def eager() -> Any:
@@ -102,18 +99,36 @@ def bench_evaluate(repeats: int) -> list[tuple[str, float]]:
         return m.rates_bit_s_hz, m.p_tot_w, m.ee_bit_j_hz, m.violation, m.feasible
 
     compiled = torch.compile(core, dynamic=False)
+    torch.set_num_threads(1)
+    print("  compiling ...", flush=True)
+    compiled(*t)  # compile once (about a minute on the loaded machine)
+    # (name, slots per call, threads, fn). The variants are interleaved round by round, so a
+    # change of the machine's load hits all of them alike; medians over the rounds.
+    variants = [
+        ("numpy per-slot loop, validate=True", n_loop, 1, lambda: loop(True)),
+        ("numpy per-slot loop, validate=False", n_loop, 1, lambda: loop(False)),
+        (f"torch eager f32, B={B}, 1 thread", B, 1, eager),
+        (f"torch.compile f32, B={B}, 1 thread", B, 1, lambda: compiled(*t)),
+        (f"torch eager f32, B={B}, 2 threads", B, 2, eager),
+        (f"torch.compile f32, B={B}, 2 threads", B, 2, lambda: compiled(*t)),
+    ]
     for tuned in (False, True):
         if tuned:
             tune_allocator_for_batches()
         tag = "allocator tuned" if tuned else "default allocator"
-        for threads in (1, 2):
-            torch.set_num_threads(threads)
-            rows.append((f"torch eager f32, B={B}, {threads} thread(s), {tag}", B / median_time(eager, repeats)))
-            try:
-                rows.append((f"torch.compile f32, B={B}, {threads} thread(s), {tag}",
-                             B / median_time(lambda: compiled(*t), repeats, warmup=3)))
-            except Exception as e:  # compile support depends on the platform toolchain
-                rows.append((f"torch.compile failed: {type(e).__name__}: {str(e).splitlines()[0][:80]}", float("nan")))
+        times: dict[str, list[float]] = {v[0]: [] for v in variants}
+        for rnd in range(repeats + 2):
+            for name, _, threads, fn in variants:
+                if name.startswith("numpy") and rnd % 4:
+                    continue  # the slow loop every fourth round only
+                torch.set_num_threads(threads)
+                t0 = time.perf_counter()
+                fn()
+                if rnd >= 2:  # two warm-up rounds
+                    times[name].append(time.perf_counter() - t0)
+        for name, n_slots, _, _ in variants:
+            if times[name]:
+                rows.append((f"{name}, {tag}", n_slots / statistics.median(times[name])))
     torch.set_num_threads(1)
     # numpy == torch check on this batch (so the speed is of the right numbers)
     m_np = evaluate_slot(h, hh, w, mask, i_dc, p, pos_m=pos, vel_m_s=vel, prev_vel_m_s=vel)
@@ -134,21 +149,33 @@ def bench_oracle(repeats: int) -> list[tuple[str, float, str]]:
     mask, order = hv.result.led_mask, hv.result.order
     note = "feasible" if hv.feasible else "infeasible (margin solve included)"
     print(f"  oracle instance ready ({note})", flush=True)
-    for be, reps in (("clarabel", repeats), ("cvxpy", max(3, repeats // 3)), ("casadi", 3)):
-        print(f"  timing solve_slot backend {be} ...", flush=True)
-        solve_slot(h, mask, order, pp, backend=be)  # build / compile once
-        t = median_time(lambda be=be: solve_slot(h, mask, order, pp, backend=be), reps, warmup=1)
-        r = solve_slot(h, mask, order, pp, backend=be)
+    for be, reps in (("clarabel", repeats), ("cvxpy", max(3, repeats // 3)), ("casadi", 1)):
+        print(f"  timing solve_slot backend {be} (paper) ...", flush=True)
+        if be != "casadi":
+            solve_slot(h, mask, order, pp, backend=be)  # build / compile once
+        t = median_time(lambda be=be: solve_slot(h, mask, order, pp, backend=be), reps,
+                        warmup=0 if be == "casadi" else 1)
+        r = solve_slot(h, mask, order, pp, backend=be) if be != "casadi" else None
+        res = r.status if r is not None else "see the physical row (one timed call only)"
         out.append((f"solve_slot {be}, paper K=30 N=20 N_a=10 ({note})", t * 1e3,
-                    f"{r.status}, P_led {r.p_led_w * 1e3:.3f} mW"))
+                    f"{res}" + (f", P_led {r.p_led_w * 1e3:.3f} mW" if r is not None and r.feasible else "")))
     ph = profile("physical")
     task = sample_task(np.random.default_rng(2), ph)
     pos = np.array([*task.hotspot_center_m[:2], 10.0])
     h = los_gain(pos, task.user_pos0_m, led_directions(ph.led.n_leds, ph.optics.led_tilt_deg), ph.optics)
     n_a, _ = hybrid_dimming(ph.led.dimming_eta, ph.led.n_leds, ph.led)
     m0 = initial_led_set(h, n_a)
-    t = median_time(lambda: solve_slot(h, m0, default_order(h, m0), ph), repeats)
-    out.append((f"solve_slot clarabel, physical K={ph.comm.n_users} N={ph.led.n_leds}", t * 1e3, ""))
+    for be, reps in (("clarabel", repeats), ("cvxpy", repeats), ("casadi", max(3, repeats // 3))):
+        print(f"  timing solve_slot backend {be} (physical) ...", flush=True)
+        solve_slot(h, m0, default_order(h, m0), ph, backend=be)
+        t = median_time(lambda be=be: solve_slot(h, m0, default_order(h, m0), ph, backend=be), reps)
+        r = solve_slot(h, m0, default_order(h, m0), ph, backend=be)
+        out.append((f"solve_slot {be}, physical K={ph.comm.n_users} N={ph.led.n_leds} N_a={n_a}", t * 1e3,
+                    f"{r.status}, P_led {r.p_led_w:.4f} W"))
+    t = median_time(lambda: solve_slot(h, m0, default_order(h, m0), ph, robust=True), repeats)
+    r = solve_slot(h, m0, default_order(h, m0), ph, robust=True)
+    out.append((f"solve_slot clarabel robust, physical K={ph.comm.n_users} N={ph.led.n_leds}", t * 1e3,
+                f"{r.status}, P_led {r.p_led_w:.4f} W"))
     t = median_time(lambda: solve_position(h, ph), max(3, repeats // 3))
     r = solve_position(h, ph)
     out.append((f"solve_position (LED swaps + 2 orders), physical K={ph.comm.n_users} N={ph.led.n_leds}",
@@ -176,21 +203,23 @@ def main(argv: list[str] | None = None) -> int:
     orc = [] if args.skip_oracle else bench_oracle(args.repeats)
     for name, v, note in orc:
         print(f"  {name}: {v:.1f} ms {note}", flush=True)
-    base = next(v for n, v in ev if n.startswith("numpy per-slot loop, validate=False"))
+    bases = {n.rsplit(", ", 1)[-1]: v for n, v in ev if n.startswith("numpy per-slot loop, validate=False")}
     load = os.getloadavg()
     lines = ["# Benchmark: system model and oracle", "",
              f"Command: `python benchmarks/bench_model.py {' '.join(argv if argv is not None else sys.argv[1:])}`  ",
              f"Date: {datetime.now(UTC).strftime('%Y-%m-%d %H:%M UTC')}; machine: {platform.machine()}, "
              f"{os.cpu_count()} cores shared with five other jobs (load average {load[0]:.1f}, {load[1]:.1f}), "
              f"torch {torch.__version__}, numpy {np.__version__}; run time {time.perf_counter() - t0:.0f} s.  ",
-             f"Medians over {args.repeats} repeats. Absolute numbers move with the load; the ratios "
-             "in one run are what to compare.", "",
+             f"Medians over {args.repeats} rounds; within a round every variant runs once "
+             "(interleaved), so load changes hit all alike. Absolute numbers move with the load; "
+             "the ratios in one run are what to compare.", "",
              f"## evaluate_slot, N = {N}, K = {K}", "",
-             "| variant | slots/s | vs. numpy loop |", "|---|---|---|"]
+             "| variant | slots/s | vs. numpy loop (same allocator) |", "|---|---|---|"]
     for name, v in ev:
         if np.isnan(v):
             lines.append(f"| {name} | - | - |")
         else:
+            base = bases.get(name.rsplit(", ", 1)[-1], float("nan"))
             lines.append(f"| {name} | {v:,.0f} | {v / base:.1f}x |")
     lines += ["", "Anchors from the issue (quick prototype, same machine): numpy loop ~26 000, "
               "eager torch ~170 000, torch.compile ~350 000 slots/s (f32, B = 1024, 2 threads); "

@@ -91,10 +91,17 @@ class Client(asyncio.DatagramProtocol):
         self.transport.sendto(msg.pack(self.enc), self.addr)
 
     async def command(self, cmd: int, *p: float) -> int:
-        fut: asyncio.Future[int] = asyncio.get_running_loop().create_future()
-        self.acks[cmd] = fut
-        self.send(mavlink.MAVLink_command_long_message(1, 1, cmd, 0, *p, *([0.0] * (7 - len(p)))))
-        return await asyncio.wait_for(fut, 5.0)
+        """COMMAND_LONG with up to 3 retries (as MAVSDK does): UDP may drop it under load."""
+        params = [*p, *([0.0] * (7 - len(p)))]
+        for confirmation in range(4):
+            fut: asyncio.Future[int] = asyncio.get_running_loop().create_future()
+            self.acks[cmd] = fut
+            self.send(mavlink.MAVLink_command_long_message(1, 1, cmd, confirmation, *params))
+            try:
+                return await asyncio.wait_for(fut, 1.5)
+            except TimeoutError:
+                continue
+        raise TimeoutError(f"no COMMAND_ACK for command {cmd} after 4 tries")
 
     def setpoint(self) -> None:
         self.send(mavlink.MAVLink_set_position_target_local_ned_message(
@@ -150,8 +157,12 @@ async def run_one(speedup: float, window_s: float) -> dict[str, Any]:
                 await asyncio.sleep(0.01)
             stream_on = True
             await asyncio.sleep(max(1.5 / speedup, 0.05))
-            result = await client.command(176, 1, 6, 0)
-            assert result == 0, f"OFFBOARD refused ({result}): {client.texts[-3:]}, sent {sent}"
+            for _ in range(5):  # a client on a loaded machine may stream late: retry like MAVSDK users do
+                result = await client.command(176, 1, 6, 0)
+                if result == 0:
+                    break
+                await asyncio.sleep(max(1.0 / speedup, 0.02))
+            assert result == 0, f"OFFBOARD refused ({result}): {client.texts[-1:]}"
             await asyncio.sleep(0.2)
             w0, s0, c0, n0 = time.monotonic(), client.time_boot_ms, cpu_seconds(proc.pid), sent
             await asyncio.sleep(window_s)
@@ -173,7 +184,43 @@ async def run_one(speedup: float, window_s: float) -> dict[str, Any]:
             proc.kill()
 
 
-def write_doc(rows: list[dict[str, Any]], cmd: str) -> str:
+async def step_mode_capacity(sim_s: float = 200.0) -> float:
+    """Sim seconds per CPU second of the mock in step mode with an in-process client on a
+    memory link streaming 20 Hz setpoints (PX4 default streams encoded, no sockets)."""
+    from sitl_mock import MockAutopilot, MockConfig
+
+    mock = MockAutopilot(MockConfig(flavor="px4", links=("memory",), step_mode=True, ready_after_s=0.5))
+    await mock.start()
+    link = mock.links[0]
+    enc = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
+
+    def cmd(c: int, *p: float) -> None:
+        link.feed(mavlink.MAVLink_command_long_message(1, 1, c, 0, *p, *([0.0] * (7 - len(p)))).pack(enc))
+
+    def setpoint() -> None:
+        link.feed(mavlink.MAVLink_set_position_target_local_ned_message(
+            0, 1, 1, 1, 0b110111111000, 5.0, 0.0, -5.0, 0, 0, 0, 0, 0, 0, 0, 0).pack(enc))
+
+    mock.step(1.0)
+    cmd(400, 1)
+    cmd(22, 0, 0, 0, math.nan, math.nan, math.nan, math.nan)
+    for _ in range(100):
+        setpoint()
+        mock.step(0.05)
+    cmd(176, 1, 6, 0)
+    assert mock.mode.name == "OFFBOARD"
+    c0 = time.process_time()
+    for _ in range(round(sim_s * 20)):
+        setpoint()
+        mock.step(0.05)
+        link.drain()
+    cpu = time.process_time() - c0
+    assert mock.mode.name == "OFFBOARD"
+    await mock.stop()
+    return sim_s / cpu
+
+
+def write_doc(rows: list[dict[str, Any]], cmd: str, capacity: float) -> str:
     best = max((r["rtf"] for r in rows if r["sustained"]), default=0.0)
     best_any = max((r["rtf"] for r in rows if r["rtf"] == r["rtf"]), default=0.0)
     one = next((r for r in rows if r["speedup"] == 1.0), None)
@@ -198,6 +245,8 @@ def write_doc(rows: list[dict[str, Any]], cmd: str) -> str:
               f"**{best:.0f}x** (goal >= 50x); highest achieved factor at all: {best_any:.0f}x."]
     if one is not None:
         lines.append(f"CPU at 1x: **{one['cpu_pct']:.1f} %** of one core (goal < 10 %).")
+    lines.append(f"Compute capacity (step mode, in-process client, no sockets, CPU time so independent of "
+                 f"the load): **{capacity:.0f} sim s per CPU s**.")
     text = "\n".join(lines)
     if DOC.exists():
         doc = DOC.read_text()
@@ -228,8 +277,10 @@ def main() -> int:
         print(f"speedup {s:g}: RTF {r['rtf']:.1f}, offboard {r['offboard']}, CPU {r['cpu_pct']:.1f} %, "
               f"setpoints {r['sp_rate_sim_hz']:.1f} Hz sim, sustained {r['sustained']}", flush=True)
         rows.append(r)
+    capacity = asyncio.run(step_mode_capacity())
+    print(f"step mode: {capacity:.0f} sim s per CPU s", flush=True)
     cmd = "python benchmarks/bench_sitl.py " + " ".join(sys.argv[1:])
-    text = write_doc(rows, cmd.strip()) if not args.no_doc else ""
+    text = write_doc(rows, cmd.strip(), capacity) if not args.no_doc else ""
     print(text)
     return 0
 

@@ -235,7 +235,7 @@ def sb3(args: argparse.Namespace) -> None:
     hist: dict[str, list[tuple[float, int, float]]] = {"ours": [], "sb3": []}
 
     # ours
-    tr = SACTrainer(params, SACConfig(action_mode=mode, hidden=(128, 128), batch_size=256), seed=0)
+    tr = SACTrainer(params, SACConfig(action_mode=mode), seed=0)
     t0 = time.perf_counter()
     spent_eval = 0.0
     next_eval = 0
@@ -249,9 +249,9 @@ def sb3(args: argparse.Namespace) -> None:
             next_eval += args.eval_every
         tr.iteration()
 
-    # SB3 on the Gymnasium env, default SAC hyper-parameters except the network size
+    # SB3 on the Gymnasium env: its default SAC except the network size and gamma (set to ours)
     env = UavVlcEnv(params, action_mode=mode)
-    model = SAC("MlpPolicy", env, policy_kwargs={"net_arch": [128, 128]}, seed=0, verbose=0, device="cpu")
+    model = SAC("MlpPolicy", env, policy_kwargs={"net_arch": [64, 64]}, gamma=0.9, seed=0, verbose=0, device="cpu")
 
     class Eval(BaseCallback):
         def __init__(self) -> None:
@@ -284,7 +284,7 @@ def sb3(args: argparse.Namespace) -> None:
     lines = ["# Training wall time: this SAC vs Stable-Baselines3 SAC", "",
              f"Command: `python benchmarks/bench_train.py sb3 --n {args.n} --budget {args.budget} --goal {goal}`; "
              f"{_now()}; {STAMP}; both runs one after the other, one torch thread, the same env and tasks.", "",
-             f"N = {args.n}, K = {params.comm.n_users}, action mode {mode}, networks 128x128. Goal: mean held-out "
+             f"N = {args.n}, K = {params.comm.n_users}, action mode {mode}, networks 64x64. Goal: mean held-out "
              f"return >= {goal} ({args.eval_tasks} tasks, deterministic policy). Evaluation time is excluded.", "",
              "| trainer | slot-steps/s | time to goal [s] | best held-out return in budget |", "|---|---:|---:|---:|",
              f"| ours (batched torch env, {tr.cfg.n_envs} missions/step) | {ours_rate:.0f} | "

@@ -232,7 +232,8 @@ def markdown(results: list[dict[str, Any]], paper: dict[str, Any] | None, meta: 
         for r in sorted(rows, key=lambda r: (r["value"], r["n_leds"])):
             pt = f"{r['median_p_tx_w']:.2f}" if r["median_p_tx_w"] is not None else "-"
             mg = f"{r['median_margin_db']:.1f}" if r["median_margin_db"] is not None else "-"
-            lines.append(f"| {r['value']:g} | {r['n_leds']} | {100 * r['feasible_fraction']:.0f} % | "
+            val = "-" if r["sweep"] in ("base", "sic_rule") else f"{r['value']:g}"
+            lines.append(f"| {val} | {r['n_leds']} | {100 * r['feasible_fraction']:.0f} % | "
                          f"{pt} | {mg} | {r['median_altitude_m']:.1f} |")
         lines.append("")
     if paper:

@@ -414,14 +414,16 @@ class Companion:
         t_next = t_slot + self.slot_s
         traj, planner_ms, plan_status = None, float("nan"), "not_needed"
         if slots_left > 1:
-            if self.stream.target is not None and np.linalg.norm(self.stream.target.at(t_slot)[0] - pos) < 2.0:
-                start_pos, start_vel = self.stream.target.at(t_next)
+            ref_now, ref_next = self.stream.target_at(t_slot), self.stream.target_at(t_next)
+            if (ref_now is not None and ref_next is not None
+                    and np.linalg.norm(ref_now.at(t_slot)[0] - pos) < 2.0):
+                start_pos, start_vel = ref_next.at(t_next)
             elif self._paused or not self._link_ok:
                 start_pos, start_vel = pos, vel
             else:  # not tracking the reference (after a pause or a fault): start from telemetry
-                self.stream.target = BrakeTarget(pos, vel, 0.8 * self.params.flight.a_max_m_s2, t_slot)
+                self.stream.target = BrakeTarget(pos, vel, self._brake_decel(), t_slot)
                 start_pos, start_vel = self.stream.target.at(t_next)
-            acc_fn = getattr(self.stream.target, "acc_at", None)
+            acc_fn = getattr(self.stream.target_at(t_next), "acc_at", None)
             start_acc = acc_fn(t_next) if acc_fn is not None else np.zeros(3)
             f = self.params.flight
             start_pos = np.clip(start_pos, f.box_min_m, f.box_max_m)  # planner needs a start in the box
@@ -432,9 +434,9 @@ class Companion:
                 pass  # the pilot or a link failsafe took over meanwhile: do not touch the stream
             elif traj is not None:
                 self.stream.schedule(TrajectoryTarget(traj, t_next), t_next)
-            elif self.stream.target is not None:
-                p_n, v_n = self.stream.target.at(t_next)
-                self.stream.schedule(BrakeTarget(p_n, v_n, 0.8 * self.params.flight.a_max_m_s2, t_next), t_next)
+            elif (ref := self.stream.target_at(t_next)) is not None:
+                p_n, v_n = ref.at(t_next)
+                self.stream.schedule(BrakeTarget(p_n, v_n, self._brake_decel(), t_next), t_next)
         cmd = LedCommand(np.asarray(alloc.led_mask, bool), float(alloc.i_dc_a),
                          np.asarray(alloc.precoder_a, float))
         try:
@@ -554,6 +556,10 @@ class Companion:
         else:
             self._event("planner_failure", failsafe=True, status=status)
         return traj, ms, status
+
+    def _brake_decel(self) -> float:
+        """Deceleration of a hold: the planner's own limit (tracking margin x a_max)."""
+        return self.cfg.mission.tracking_margin * self.params.flight.a_max_m_s2
 
     def _kinematics(self, t_a: float, t_b: float) -> dict[str, Any]:
         """Speed, acceleration and box check over one slot from the vehicle's telemetry.

@@ -144,6 +144,13 @@ class SetpointStream:
         self._pending = None
         self._target = t
 
+    def target_at(self, t_s: float) -> Target | None:
+        """The target that is (or will be) active at mission time ``t_s``, pending switch
+        included: plan from this, never from ``target`` alone."""
+        if self._pending is not None and t_s >= self._pending[0]:
+            return self._pending[1]
+        return self._target
+
     def schedule(self, target: Target, t_switch_s: float) -> None:
         """Switch to ``target`` at mission time ``t_switch_s`` (at once if that has passed)."""
         if self.clock.now() >= t_switch_s:

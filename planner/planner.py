@@ -78,6 +78,15 @@ class Planner:
         self.problem = Problem(config, config.horizon_slots)
         self._fallback: Problem | None = None
         self._warm: _Warm | None = None
+        # Build every solver now (0.3 s at H = 60, 1.4 s at H = 300), not in the first slots
+        # of a flight: the cold and the warm-start variant, and for fatrop the IPOPT that
+        # takes over its failures and free-tail modes.
+        self.problem.solver(False)
+        self.problem.solver(config.warm_duals)
+        if self.problem.solver_name != "ipopt":
+            self._fallback = Problem(config, config.horizon_slots, "ipopt")
+            self._fallback.solver(False)
+            self._fallback.solver(config.warm_duals)
 
     def reset(self) -> None:
         """Forget the previous solution (the next solve is cold)."""
@@ -367,6 +376,19 @@ class Planner:
             status = "Solve_Succeeded" if stats.get("success") else f"{prob.solver_name}_{status}"
         solve_ms = prior_ms + 1e3 * float(stats.get("t_wall_total", 0.0))
         cpu_ms = prior_cpu_ms + 1e3 * float(stats.get("t_proc_total", 0.0))
+        if warm is not None and not stats.get("success", False) and prob.solver_name == "ipopt":
+            # A warm start far from the new optimum (e.g. the wish changed kind) can stall
+            # the interior point near the old active set; a cold start then succeeds.
+            log.debug("warm-started solve failed (%s); retrying cold", status)
+            cold = prob.solver(False)
+            args = {k: b[k] for k in ("lbx", "ubx", "lbg", "ubg", "p")}
+            args["x0"] = self._initial_guess(q0, v0, home, slots, prob)
+            sol = cold(**args)
+            stats = dict(cold.stats())
+            status = str(stats.get("return_status", "unknown"))
+            solve_ms += 1e3 * float(stats.get("t_wall_total", 0.0))
+            cpu_ms += 1e3 * float(stats.get("t_proc_total", 0.0))
+            stats["retried_cold"] = True
         stats["solve_ms"] = solve_ms
         stats["mode"] = mode
         stats["solver"] = prob.solver_name

@@ -129,3 +129,28 @@ def continuation(q: np.ndarray, v: np.ndarray, home: np.ndarray, r: int,
     for j in range(r):
         pos[j + 1] = pos[j] + 0.5 * cfg.slot_s * (vel[j] + vel[j + 1])
     return pos, vel
+
+
+def step_ok(q0: np.ndarray, v0: np.ndarray, w: np.ndarray, home: np.ndarray, slots_left: int,
+            cfg: PlannerConfig, tol: float = 1e-9) -> bool:
+    """True if flying slot-mean velocity ``w`` [3] m/s from node state (q0, v0) in the
+    coming slot keeps every constraint and home reachable (the one-step version of the
+    set in docs/planner.md, for checking an MDP projection against the planner).
+
+    v1 = 2 w - v0; C6 |w - v0| <= a tau / 2; C7 |v1| <= V; q1 = q0 + tau w in the box with
+    margin; if slots follow, c(1) = q1 + tau v1 / 2 in the box and the reachability rule at
+    (q1, v1) with r = slots_left - 1; on the last slot q1 = home (and v1 = 0 when stopping).
+    The rule is sufficient, so an action that passes is always flyable by the planner.
+    """
+    tau = cfg.slot_s
+    v1 = 2.0 * w - v0
+    q1 = q0 + tau * w
+    if np.linalg.norm(w - v0) > 0.5 * cfg.a_max_m_s2 * tau + tol:
+        return False
+    if np.linalg.norm(v1) > cfg.v_max_m_s + tol or not _in_box(q1, cfg, tol):
+        return False
+    r = slots_left - 1
+    if r <= 0:
+        return bool(np.abs(q1 - home).max() <= tol
+                    and (not cfg.stop_at_home or np.abs(v1).max() <= tol))
+    return _in_box(q1 + 0.5 * tau * v1, cfg, tol) and rule_holds(q1, v1, home, r, cfg, tol)

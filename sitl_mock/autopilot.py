@@ -864,11 +864,30 @@ class MockAutopilot(TelemetryMixin):
         elif mid == mavlink.MAVLINK_MSG_ID_REQUEST_DATA_STREAM:
             if self._for_me(msg) and self.flavor is Flavor.ARDUPILOT:
                 self._handle_data_stream(ls, msg)
+        elif mid in (mavlink.MAVLINK_MSG_ID_MISSION_REQUEST_LIST, mavlink.MAVLINK_MSG_ID_MISSION_COUNT,
+                     mavlink.MAVLINK_MSG_ID_MISSION_CLEAR_ALL):
+            if self._for_me(msg):
+                self._handle_mission(ls, msg)
         elif mid == mavlink.MAVLINK_MSG_ID_SET_MODE:
             if msg.target_system == self.config.sysid:
                 self._handle_set_mode(msg)
         elif mid == mavlink.MAVLINK_MSG_ID_SETUP_SIGNING and self._for_me(msg):
             self._handle_setup_signing(msg)
+
+    def _handle_mission(self, ls: _LinkState, msg: Any) -> None:
+        """The mock stores no mission: it reports an empty one, accepts a clear and refuses
+        uploads (MAV_MISSION_UNSUPPORTED), so mission-aware clients do not time out."""
+        src, comp = msg.get_srcSystem(), msg.get_srcComponent()
+        mtype = getattr(msg, "mission_type", 0)
+        mid = msg.get_msgId()
+        if mid == mavlink.MAVLINK_MSG_ID_MISSION_REQUEST_LIST:
+            self._send(ls, mavlink.MAVLink_mission_count_message(src, comp, 0, mtype))
+            return
+        if mid == mavlink.MAVLINK_MSG_ID_MISSION_COUNT and msg.count > 0:
+            result = mavlink.MAV_MISSION_UNSUPPORTED
+        else:
+            result = mavlink.MAV_MISSION_ACCEPTED
+        self._send(ls, mavlink.MAVLink_mission_ack_message(src, comp, result, mtype))
 
     def _handle_set_mode(self, msg: Any) -> None:
         """Legacy SET_MODE message: as DO_SET_MODE, but never acknowledged (ArduCopter 4.7 in

@@ -13,7 +13,7 @@ from typing import TYPE_CHECKING, Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from sitl_mock.modes import HEALTH_NAMES, Behaviour, Flavor
+from sitl_mock.modes import HEALTH_NAMES, Flavor
 
 if TYPE_CHECKING:
     from sitl_mock.modes import Mode
@@ -145,14 +145,18 @@ class TelemetryMixin:
     def _msg_heartbeat(self) -> Any:
         armed = self.armed
         if self.flavor is Flavor.PX4:
+            # flags as PX4's get_mavlink_navigation_mode sets them for a multicopter
+            auto = (mavlink.MAV_MODE_FLAG_AUTO_ENABLED | mavlink.MAV_MODE_FLAG_GUIDED_ENABLED
+                    | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED)
+            manual = mavlink.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
+            name = self.mode.name
             base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-            b = self.mode.behaviour
-            if b in (Behaviour.TAKEOFF, Behaviour.RTL, Behaviour.LAND) or self.mode.name == "AUTO.LOITER":
-                base |= mavlink.MAV_MODE_FLAG_AUTO_ENABLED | mavlink.MAV_MODE_FLAG_GUIDED_ENABLED | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
-            elif b is Behaviour.EXTERNAL:
-                base |= mavlink.MAV_MODE_FLAG_GUIDED_ENABLED | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
+            if name.startswith("AUTO.") or name == "OFFBOARD":
+                base |= auto
+            elif name == "POSCTL":
+                base |= manual | mavlink.MAV_MODE_FLAG_GUIDED_ENABLED
             else:
-                base |= mavlink.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
+                base |= manual
             autopilot = mavlink.MAV_AUTOPILOT_PX4
         else:
             # observed on ArduCopter: 81 disarmed, 89 disarmed in GUIDED/LAND or in its first 3 s, 217 armed

@@ -17,6 +17,7 @@ import asyncio
 import contextlib
 import logging
 import os
+import socket
 import termios
 import tty
 from collections.abc import Callable
@@ -137,11 +138,13 @@ class _UdpLink(Link):
                 port = transport.get_extra_info("sockname")[1]
                 self.url = f"udpin://{s.host}:{port}"
             else:
-                family = 10 if ":" in s.host else 2  # AF_INET6 / AF_INET
+                # resolve once (a host name in every sendto would be a blocking lookup)
+                infos = await loop.getaddrinfo(s.host, s.port, type=socket.SOCK_DGRAM)
+                family, _, _, _, addr = infos[0]
                 transport, _ = await loop.create_datagram_endpoint(
-                    lambda: _Datagram(self), local_addr=("::" if family == 10 else "0.0.0.0", 0),
-                    family=family)
-                self._peers[(s.host, s.port)] = None
+                    lambda: _Datagram(self),
+                    local_addr=("::" if family == socket.AF_INET6 else "0.0.0.0", 0), family=family)
+                self._peers[addr] = None
                 self.url = f"udpout://{s.host}:{s.port}"
         except OSError as exc:
             raise LinkError(f"cannot open {s.scheme}://{s.host}:{s.port}: {exc}") from exc

@@ -2,6 +2,7 @@
 a broken MQTT report stream."""
 
 import asyncio
+import dataclasses
 import json
 import math
 import time
@@ -162,3 +163,77 @@ async def test_broken_report_stream_is_dropped_not_fatal(tmp_path, broker):
     assert all(r["scored_on"] == "estimate" for r in comp.slot_records)
     assert any(r["user_pos_m"] is not None for r in comp.slot_records)
     assert all(math.isfinite(r["p_tot_w"]) for r in comp.slot_records)
+
+
+class _FaultyAllocator:
+    """Test double around the greedy allocator: raises, overruns, returns NaN on given calls."""
+
+    name = "faulty"
+
+    def __init__(self, params, budget_s):
+        from vlc.alloc.baselines import GreedyAllocator
+
+        self.inner = GreedyAllocator(params)
+        self.calls = 0
+        self.budget_s = budget_s
+
+    def decide(self, obs):
+        self.calls += 1
+        if self.calls == 2:
+            raise RuntimeError("policy crashed")
+        if self.calls == 3:
+            time.sleep(2 * self.budget_s)  # overrun of the slot budget (done before the next slot)
+        a = self.inner.decide(obs)
+        if self.calls == 4:
+            return dataclasses.replace(a, precoder_a=np.full_like(a.precoder_a, np.nan))
+        return dataclasses.replace(a, source="faulty")
+
+
+class _FaultyPlanner:
+    def __init__(self, inner):
+        self.inner = inner
+        self.calls = 0
+
+    def plan(self, *args, **kwargs):
+        self.calls += 1
+        if self.calls == 2:
+            from planner import PlannerError
+
+            raise PlannerError("Infeasible_Problem_Detected", {})
+        return self.inner.plan(*args, **kwargs)
+
+
+async def test_allocator_and_planner_failures_fall_back(tmp_path, monkeypatch):
+    from . import flights as fl
+
+    real_build = fl.build_planner
+    box = {}
+
+    def faulty_build(*a, **k):
+        box["planner"] = _FaultyPlanner(real_build(*a, **k))
+        return box["planner"]
+
+    monkeypatch.setattr(fl, "build_planner", faulty_build)
+    real_load = fl.load_policy
+
+    def faulty_load(spec, params):
+        if spec == "faulty":
+            # the slot budget (150 mission ms, below) in wall seconds at the tests' speed-up
+            return _FaultyAllocator(params, 0.15 / fl.SPEEDUP), ""
+        return real_load(spec, params)
+
+    monkeypatch.setattr(fl, "load_policy", faulty_load)
+    result, comp, _ = await fly(tmp_path, flavor="px4", slots=7, policy="faulty",
+                                cfg={"mission": {"slot_budget_ms": 150.0}})
+    assert result.ok and result.home_error_m < 1.0
+    fb = [r["fallback"] for r in comp.slot_records]
+    assert fb[1].startswith("error: RuntimeError") and fb[2] == "overrun"
+    assert fb[3].startswith("invalid") or fb[3] == "busy"  # busy: the overrun call still running
+    assert all(r["allocator"] == "greedy" for r, f in zip(comp.slot_records, fb, strict=True) if f)
+    assert all(r["allocator"] == "faulty" for r, f in zip(comp.slot_records, fb, strict=True) if not f)
+    assert {"error", "overrun"} <= set(result.summary["allocator_fallbacks"])
+    pf = _events(comp, "planner_failure")
+    # the injected failure; on a loaded machine a late solve may add a time-out (also a hold)
+    assert pf and "Infeasible" in pf[0]["status"]
+    assert all("Infeasible" in e["status"] or e["status"] in ("timeout", "busy") for e in pf)
+    assert_within_limits(comp)  # the hold brakes within the planner's own limit

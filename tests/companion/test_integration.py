@@ -52,15 +52,15 @@ async def test_complete_mission(tmp_path, flavor, link):
     assert 18.0 < s["setpoint_rate_hz"] < 22.0  # 20 Hz in mission time
 
 
-async def test_demo_cli_writes_everything(tmp_path):
-    import subprocess
-    import sys
+def test_demo_cli_writes_everything(tmp_path, capsys):
+    from companion.cli import main
 
+    # The command line in-process (a sync test: ``uav-vlc demo`` runs its own event loop).
     out = tmp_path / "demo"
-    r = subprocess.run([sys.executable, "-m", "companion", "demo", "--out", str(out), "--slots", "4",
-                        "--policy", "greedy", "--speedup", "8"], capture_output=True, text=True, timeout=240)
-    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
-    assert "slot   4/4" in r.stdout and "mission complete: True" in r.stdout
+    code = main(["demo", "--out", str(out), "--slots", "4", "--policy", "greedy", "--speedup", "8"])
+    stdout = capsys.readouterr().out
+    assert code == 0, stdout[-3000:]
+    assert "slot   4/4" in stdout and "mission complete: True" in stdout
     s = json.loads((out / "summary.json").read_text())
     for k in ("mission_complete", "slots", "home_error_m", "feasible_slot_fraction", "mean_sum_rate_bit_s_hz",
               "mean_power_w", "energy_efficiency_bit_j_hz", "max_speed_m_s", "max_accel_m_s2",
@@ -71,9 +71,7 @@ async def test_demo_cli_writes_everything(tmp_path):
               "power.png", "rates.png"):
         assert (out / f).stat().st_size > 0, f
     # analyze regenerates the summary from the files, and from the tlog alone
-    r2 = subprocess.run([sys.executable, "-m", "companion", "analyze", str(out), "--no-plots"], capture_output=True,
-                        text=True, timeout=120)
-    assert r2.returncode == 0, r2.stderr
+    assert main(["analyze", str(out), "--no-plots"]) == 0
     s2 = json.loads((out / "summary.json").read_text())
     assert s2["mean_power_w"] == pytest.approx(s["mean_power_w"])
     assert s2["max_speed_m_s"] == pytest.approx(s["max_speed_m_s"])

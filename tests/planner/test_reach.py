@@ -12,6 +12,7 @@ from planner.reach import (
     continuation,
     max_distance_m,
     rule_holds,
+    step_ok,
     surely_reachable,
     surely_unreachable,
 )
@@ -78,3 +79,28 @@ def test_continuation_from_rest_at_home_stays(r):
     home = np.asarray(CFG.home_m)
     qc, _ = continuation(home, np.zeros(3), home, r, CFG)
     np.testing.assert_array_equal(qc, np.repeat(home[None], r + 1, 0))
+
+
+@settings(max_examples=200, deadline=None, derandomize=True)
+@given(st.integers(2, 40), st.lists(st.floats(-1, 1), min_size=9, max_size=9))
+def test_one_step_check_promises_a_flyable_mission(slots, u):
+    # an action that passes step_ok is followed by a flight home within every constraint
+    lo, hi = np.asarray(CFG.lo_m), np.asarray(CFG.hi_m)
+    q0 = lo + (np.asarray(u[:3]) + 1) / 2 * (hi - lo)
+    v0 = np.asarray(u[3:6]) * 4.0
+    w = v0 + np.asarray(u[6:]) * 2.0
+    home = np.asarray(CFG.home_m)
+    if not step_ok(q0, v0, w, home, slots, CFG):
+        return
+    q1, v1 = q0 + w, 2 * w - v0
+    qc, vc = continuation(q1, v1, home, slots - 1, CFG)
+    check_flight_home(np.vstack([q0, qc]), np.vstack([v0, vc]), home, CFG)
+
+
+def test_one_step_check_by_hand():
+    home = np.asarray(CFG.home_m)
+    q0, v0 = home.copy(), np.zeros(3)
+    assert step_ok(q0, v0, np.array([3.0, 0, 0]), home, 10, CFG)  # |w - v0| = a tau / 2
+    assert not step_ok(q0, v0, np.array([3.01, 0, 0]), home, 10, CFG)  # needs > a_max
+    assert step_ok(q0, v0, np.zeros(3), home, 1, CFG)  # last slot: stay at home
+    assert not step_ok(q0, v0, np.array([1.0, 0, 0]), home, 1, CFG)

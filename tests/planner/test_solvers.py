@@ -87,3 +87,25 @@ def test_warm_start_needs_fewer_iterations():
             np.testing.assert_allclose(t.vel_m_s[1], c.vel_m_s[1], atol=1e-5)
         q, v = t.pos_m[1].copy(), t.vel_m_s[1].copy()
     assert np.median(warm) < np.median(cold), (warm, cold)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("horizon", [None, 15])
+def test_many_random_missions_end_at_home(horizon):
+    # 20 missions of 60 slots with random jumpy wishes, whole-mission and receding solves
+    cfg = PlannerConfig.from_params(PHYS, horizon_slots=horizon)
+    pl = Planner(cfg)
+    rng = np.random.default_rng(11)
+    L = PHYS.flight.n_slots
+    for _ in range(20):
+        pl.reset()
+        q, v = np.asarray(cfg.home_m, float), np.zeros(3)
+        for k in range(L):
+            kind = rng.integers(3)
+            wv = rng.uniform(-12, 12, 3) if kind != 1 else None
+            wq = rng.uniform(-80, 80, 3) if kind != 0 else None
+            tr = pl.plan(q, v, None, L - k, wish_vel_m_s=wv, wish_pos_m=wq)
+            check_trajectory(tr, cfg, q, v)
+            assert not tr.fastest_return, (k, tr.status)
+            q, v = tr.pos_m[1].copy(), tr.vel_m_s[1].copy()
+        np.testing.assert_array_equal(q, cfg.home_m)

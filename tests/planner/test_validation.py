@@ -76,3 +76,14 @@ def test_solver_failure_raises_planner_error_with_status_and_stats():
     assert err.value.status == "Maximum_Iterations_Exceeded"
     assert err.value.stats["iter_count"] == 1 and "solve_ms" in err.value.stats
     assert "Maximum_Iterations_Exceeded" in str(err.value)
+
+
+def test_no_flight_can_stay_in_the_box_raises_planner_error():
+    # 0.5 m from the margin wall at 10 m/s towards it: the shortest stop (10 -> 4 -> 0 m/s)
+    # takes 7 + 2 = 9 m, so no flight keeps C5 -- neither the plan nor a fastest return
+    with pytest.raises(PlannerError) as err:
+        Planner(CFG).plan([58.5, 0.0, 15.0], [10.0, 0.0, 0.0], None, 10)
+    # IPOPT proves infeasibility or runs out of iterations, depending on the horizon
+    assert err.value.status in {"Infeasible_Problem_Detected", "Maximum_Iterations_Exceeded",
+                                "Restoration_Failed"}
+    assert err.value.stats["mode"] == "fastest"

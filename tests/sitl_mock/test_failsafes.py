@@ -179,3 +179,16 @@ async def test_critical_battery_blocks_arming() -> None:
     ack = c.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
     assert ack.result == mavlink.MAV_RESULT_TEMPORARILY_REJECTED and not mock.armed
     assert "battery" in c.last("STATUSTEXT").text
+
+
+async def test_link_loss_during_landing_keeps_landing() -> None:
+    faults = Faults()
+    mock, c = await make_mock("ardupilot", faults=faults, params={"FS_GCS_TIMEOUT": 2.0})
+    ap_into_guided_hover(mock, c, 10.0)
+    c.heartbeat()
+    mock.params.set("FS_GCS_ENABLE", 1)
+    assert c.command(mavlink.MAV_CMD_NAV_LAND).result == mavlink.MAV_RESULT_ACCEPTED
+    faults.link_drops.append((mock.sim_time_s, 60.0))
+    mock.step(4.0)
+    assert any("GCS" in text for *_, text in mock.statustexts)  # the failsafe fired ...
+    assert mock.mode.name == "LAND"  # ... but a landing is not turned into a return

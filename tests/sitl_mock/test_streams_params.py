@@ -128,3 +128,14 @@ def test_config_validation() -> None:
                        ({"signing_key": b"short"}, "32 bytes")):
         with pytest.raises((MockError, ValueError), match=needle):
             MockConfig(**kw)
+
+
+async def test_mission_protocol_reports_empty_and_refuses_uploads() -> None:
+    _mock, c = await make_mock("px4")
+    c.send(R.MAVLink_mission_request_list_message(1, 1, 0))
+    assert c.last("MISSION_COUNT").count == 0
+    c.send(R.MAVLink_mission_count_message(1, 1, 3, 0))
+    assert c.last("MISSION_ACK").type == R.MAV_MISSION_UNSUPPORTED
+    c.send(R.MAVLink_mission_clear_all_message(1, 1, 0))
+    ack = c.last("MISSION_ACK")
+    assert ack.type == R.MAV_MISSION_ACCEPTED and ack.target_system == 255

@@ -5,6 +5,8 @@ from __future__ import annotations
 import math
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from sitl_mock import Faults
 from sitl_mock.vehicle import Battery, PointMass, Target, VehicleLimits
@@ -93,3 +95,21 @@ async def test_local_ned_origin_is_home() -> None:
     assert (gp.lat - 470_000_000) * 1e-7 == pytest.approx(math.degrees(lp.x / 6378137.0), abs=2e-7)
     assert gp.alt == pytest.approx(505_000, abs=60) and gp.relative_alt == pytest.approx(5000, abs=60)
     assert c.last("EXTENDED_SYS_STATE").landed_state == mavlink.MAV_LANDED_STATE_IN_AIR
+
+
+@settings(max_examples=25, deadline=None)
+@given(n=st.floats(-80, 80), e=st.floats(-80, 80), up=st.floats(1, 60),
+       v_max=st.floats(1, 20), a_max=st.floats(1, 10))
+def test_position_control_reaches_targets_within_limits(n: float, e: float, up: float,
+                                                        v_max: float, a_max: float) -> None:
+    pm = PointMass(rotor=ROTOR, battery=Battery(74.0, 74.0))
+    pm.armed = True
+    tgt = Target(pos_m=(n, e, -up), speed_xy_m_s=v_max, accel_xy_m_s2=a_max)
+    cap = min(v_max, VehicleLimits().max_speed_xy_m_s)
+    top_speed = 0.0
+    for _ in range(round(90.0 / 0.02)):
+        pm.step(0.02, tgt, (0.0, 0.0, 0.0))
+        top_speed = max(top_speed, math.hypot(pm.vel_m_s[0], pm.vel_m_s[1]))
+        assert pm.pos_m[2] <= 0.0  # never below the ground
+    assert top_speed <= cap + 0.05  # the speed cap holds all the way
+    assert math.dist(pm.pos_m, (n, e, -up)) < 0.1  # and the target is reached (90 s is enough)

@@ -48,12 +48,13 @@ class MetaSACConfig(SACConfig):
     """SAC's hyper-parameters plus the meta-learning ones."""
 
     n_tasks: int = 64  # task pool, each with its own replay buffer
-    updates_per_step: int = 1  # one meta-update (meta_batch x (support + query) = 512 samples) per env step
+    updates_per_step: int = 2  # meta-updates (each meta_batch x (support + query) = 512 samples) per env step
     envs_per_task: int = 1  # missions flown per task in parallel
     meta_batch: int = 8  # tasks per meta-update
     support_size: int = 32  # |D_t^tr| per task per meta-update
     query_size: int = 32  # |D_t^val|
     inner_lr: float = 1e-3  # SGD step of the inner update
+    inner_clip: float = 1.0  # global-norm clip of the inner gradient
     first_order: bool = True
     task_capacity: int = 3_000  # transitions kept per task (50 missions)
     refresh_tasks: int = 2  # tasks replaced by new ones after every mission (a task lives ~32 missions)
@@ -69,6 +70,17 @@ class MetaSACConfig(SACConfig):
             raise ValueError(f"MetaSACConfig.inner_lr must be > 0, got {self.inner_lr!r}")
         if not 0 <= self.refresh_tasks <= self.n_tasks:
             raise ValueError(f"MetaSACConfig.refresh_tasks must be in [0, n_tasks], got {self.refresh_tasks}")
+
+
+def _sgd_step(p: dict[str, torch.Tensor], g: dict[str, torch.Tensor], cfg: MetaSACConfig
+              ) -> dict[str, torch.Tensor]:
+    """The inner update p - inner_lr g, with g clipped to global norm ``inner_clip`` (the
+    critics' regression loss is large early on, where an unclipped SGD step wrecks them)."""
+    if cfg.first_order:
+        g = {k: v.detach() for k, v in g.items()}
+    norm = torch.sqrt(sum((v * v).sum() for v in g.values()))
+    scale = torch.clamp(cfg.inner_clip / (norm + 1e-12), max=1.0)
+    return {k: p[k] - cfg.inner_lr * scale * g[k] for k in p}
 
 
 def meta_update(agent: SACAgent, sup: Batch, qry: Batch, cfg: MetaSACConfig) -> dict[str, float]:
@@ -93,10 +105,7 @@ def meta_update(agent: SACAgent, sup: Batch, qry: Batch, cfg: MetaSACConfig) -> 
 
     def inner_critic(p: dict[str, torch.Tensor], obs: torch.Tensor, act: torch.Tensor,
                      y: torch.Tensor) -> dict[str, torch.Tensor]:
-        g = grad(critic_loss)(p, obs, act, y)
-        if cfg.first_order:
-            g = {k: v.detach() for k, v in g.items()}
-        return {k: p[k] - cfg.inner_lr * g[k] for k in p}
+        return _sgd_step(p, grad(critic_loss)(p, obs, act, y), cfg)
 
     adapted_c = vmap(inner_critic, in_dims=(None, 0, 0, 0))(pc, sup.obs, sup.act, y_sup)
     outer_c = vmap(critic_loss, in_dims=(0, 0, 0, 0))(adapted_c, qry.obs, qry.act, y_qry).mean()
@@ -118,10 +127,7 @@ def meta_update(agent: SACAgent, sup: Batch, qry: Batch, cfg: MetaSACConfig) -> 
         return (alpha * logp - torch.minimum(q1, q2)).mean(), logp.mean()
 
     def inner_actor(p: dict[str, torch.Tensor], obs: torch.Tensor, eps: torch.Tensor) -> dict[str, torch.Tensor]:
-        g, _ = grad(actor_loss, has_aux=True)(p, pc_fixed, obs, eps)
-        if cfg.first_order:
-            g = {k: v.detach() for k, v in g.items()}
-        return {k: p[k] - cfg.inner_lr * g[k] for k in p}
+        return _sgd_step(p, grad(actor_loss, has_aux=True)(p, pc_fixed, obs, eps)[0], cfg)
 
     adapted_a = vmap(inner_actor, in_dims=(None, 0, 0))(pa, sup.obs, eps_s)
     outer_a, logp_q = vmap(actor_loss, in_dims=(0, 0, 0, 0))(adapted_a, adapted_c_fixed, qry.obs, eps_q)

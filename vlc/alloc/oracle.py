@@ -406,7 +406,7 @@ class _CasadiProblem:
             for p in range(k - 1):
                 opti.subject_to((1.0 + _ORDER_GAP) * z[p, p] <= z[p + 1, p + 1])
         opti.minimize(ca.sum1(ca.sum2(tt)))
-        opti.solver("superscs", {"error_on_fail": False}, {"eps": 1e-8, "verbose": 0, "max_iters": 20000})
+        opti.solver("superscs", {"error_on_fail": False}, {"eps": 1e-8, "verbose": 0, "max_iters": 5000})
         self.opti = opti
 
     def solve(self, g: np.ndarray, budget: float) -> tuple[str, np.ndarray | None, float]:

@@ -29,10 +29,10 @@ from vlc.params import SystemParams
 
 @dataclass(frozen=True)
 class SACConfig:
-    """Hyper-parameters (CleanRL's SAC defaults except: 128x128 networks, a faster critic,
+    """Hyper-parameters (CleanRL's SAC defaults except: 64x64 networks, a faster critic,
     gamma 0.9 for the 60-slot missions, and many missions per env step)."""
 
-    hidden: tuple[int, ...] = (128, 128)
+    hidden: tuple[int, ...] = (64, 64)
     actor_lr: float = 3e-4
     critic_lr: float = 1e-3
     alpha_lr: float = 1e-3

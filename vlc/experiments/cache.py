@@ -97,6 +97,7 @@ class RunStats:
     executed: int = 0
     cached: int = 0
     failed: int = 0
+    skipped: int = 0  # not started because ``should_stop()`` said so
     errors: dict[str, str] = field(default_factory=dict)
 
 
@@ -112,6 +113,7 @@ def run_all(configs: Sequence[dict[str, Any]], fn: Callable[[dict[str, Any]], di
             cache: ResultCache, *, workers: int = 2, ray_address: str | None = None,
             progress: bool = True, desc: str = "runs",
             on_result: Callable[[dict[str, Any], dict[str, Any]], None] | None = None,
+            should_stop: Callable[[], bool] | None = None,
             ) -> tuple[list[dict[str, Any] | None], RunStats]:
     """Run ``fn(config)`` for every config not in ``cache``; return results in order.
 
@@ -119,6 +121,8 @@ def run_all(configs: Sequence[dict[str, Any]], fn: Callable[[dict[str, Any]], di
     is logged, counted in ``RunStats.failed`` and gives ``None``; the others go on.
     workers: 0 runs serially in this process; >= 1 uses a local process pool.
     ray_address: run on a Ray cluster instead (``"auto"`` or ``"ray://host:10001"``).
+    should_stop: polled between runs; once it returns True no new run starts (runs already
+    going finish and are kept); the runs not started count as ``RunStats.skipped``.
     """
     stats = RunStats()
     keys = [config_hash(c) for c in configs]
@@ -152,13 +156,17 @@ def run_all(configs: Sequence[dict[str, Any]], fn: Callable[[dict[str, Any]], di
         if bar is not None:
             bar.update(1)
 
+    stop = should_stop or (lambda: False)
     try:
         if not todo:
             pass
         elif ray_address is not None:
-            _run_ray(todo, configs, fn, ray_address, done)
+            stats.skipped = _run_ray(todo, configs, fn, ray_address, done, stop)
         elif workers <= 0:
-            for i in todo:
+            for n, i in enumerate(todo):
+                if stop():
+                    stats.skipped = len(todo) - n
+                    break
                 try:
                     res = fn(configs[i])
                 except Exception as exc:
@@ -166,7 +174,7 @@ def run_all(configs: Sequence[dict[str, Any]], fn: Callable[[dict[str, Any]], di
                 else:
                     done(i, res, None)
         else:
-            _run_pool(todo, configs, fn, workers, done)
+            stats.skipped = _run_pool(todo, configs, fn, workers, done, stop)
     finally:
         if bar is not None:
             bar.close()
@@ -177,22 +185,29 @@ def run_all(configs: Sequence[dict[str, Any]], fn: Callable[[dict[str, Any]], di
 
 
 def _run_pool(todo: Iterable[int], configs: Sequence[dict[str, Any]], fn: Callable[..., Any],
-              workers: int, done: Callable[..., None]) -> None:
+              workers: int, done: Callable[..., None], stop: Callable[[], bool]) -> int:
     import multiprocessing as mp
 
+    skipped = 0
     # spawn: workers start clean (no inherited torch threads or locks).
     with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
         pending: dict[Future[Any], int] = {pool.submit(fn, configs[i]): i for i in todo}
         while pending:
-            finished, _ = wait(pending, return_when=FIRST_COMPLETED)
+            finished, _ = wait(pending, timeout=5.0, return_when=FIRST_COMPLETED)
             for fut in finished:
                 i = pending.pop(fut)
                 exc = fut.exception()
                 done(i, None if exc else fut.result(), exc)
+            if stop():
+                for fut in list(pending):
+                    if fut.cancel():
+                        pending.pop(fut)
+                        skipped += 1
+    return skipped
 
 
 def _run_ray(todo: Sequence[int], configs: Sequence[dict[str, Any]], fn: Callable[..., Any],
-             address: str, done: Callable[..., None]) -> None:
+             address: str, done: Callable[..., None], stop: Callable[[], bool]) -> int:
     try:
         import ray
     except ImportError as exc:
@@ -203,8 +218,9 @@ def _run_ray(todo: Sequence[int], configs: Sequence[dict[str, Any]], fn: Callabl
         ray.init(address=address, ignore_reinit_error=True, log_to_driver=False)
     remote = ray.remote(fn)
     refs = {remote.remote(configs[i]): i for i in todo}
+    skipped = 0
     while refs:
-        ready, _ = ray.wait(list(refs), num_returns=1)
+        ready, _ = ray.wait(list(refs), num_returns=1, timeout=5.0)
         for ref in ready:
             i = refs.pop(ref)
             try:
@@ -213,3 +229,9 @@ def _run_ray(todo: Sequence[int], configs: Sequence[dict[str, Any]], fn: Callabl
                 done(i, None, exc)
             else:
                 done(i, res, None)
+        if stop() and refs:
+            for ref in list(refs):
+                ray.cancel(ref)
+                refs.pop(ref)
+                skipped += 1
+    return skipped

@@ -76,6 +76,46 @@ def plot_series(series: Sequence[Series], *, xlabel: str, ylabel: str, title: st
     return p
 
 
+def plot_convergence(curves: dict[str, list[dict[str, float]]], *, greedy: tuple[float, float, float] | None,
+                     greedy_feasible: float | None, title: str, path: str | Path, note: str = "") -> Path:
+    """Fig. 2: mean P_tot per slot (top) and feasible-slot fraction (bottom) vs training
+    episodes, one line per algorithm; greedy as a flat line with its 95 % band."""
+    plt = _plt()
+    fig, (ax, bx) = plt.subplots(2, 1, figsize=(6.4, 5.2), dpi=120, sharex=True,
+                                 gridspec_kw={"height_ratios": [2, 1]})
+    styles = {"meta-sac": ("tab:blue", "-"), "sac": ("tab:orange", "--"), "ppo": ("tab:green", "-.")}
+    for name, hist in curves.items():
+        if not hist:
+            continue
+        color, ls = styles.get(name, (None, "-"))
+        xs = [h.get("episodes", i + 1) for i, h in enumerate(hist)]
+        ax.plot(xs, [h["p_tot_w"] for h in hist], color=color, linestyle=ls, label=name, linewidth=1.4)
+        if all("feasible" in h for h in hist):
+            bx.plot(xs, [h["feasible"] for h in hist], color=color, linestyle=ls, linewidth=1.2)
+    if greedy is not None and math.isfinite(greedy[0]):
+        ax.axhline(greedy[0], color="gray", linestyle=":", linewidth=1.4, label="greedy (evaluation)")
+        if math.isfinite(greedy[1]) and math.isfinite(greedy[2]):
+            ax.axhspan(greedy[1], greedy[2], color="gray", alpha=0.15)
+    if greedy_feasible is not None and math.isfinite(greedy_feasible):
+        bx.axhline(greedy_feasible, color="gray", linestyle=":", linewidth=1.4)
+    ax.set_ylabel("mean P_tot per slot [W]")
+    bx.set_ylabel("feasible slots")
+    bx.set_xlabel("training episodes")
+    ax.set_title(title, fontsize=10)
+    for a in (ax, bx):
+        a.grid(True, alpha=0.3)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=7)
+    if note:
+        fig.text(0.01, 0.005, note, fontsize=6, color="dimgray", ha="left", va="bottom")
+    fig.tight_layout(rect=(0, 0.03 if note else 0, 1, 1))
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(p)
+    plt.close(fig)
+    return p
+
+
 def plot_table_bars(rows: dict[str, dict[int, tuple[float, float, float]]], paper: dict[str, Sequence[float]],
                     leds: Sequence[int], *, ylabel: str, title: str, path: str | Path, note: str = "") -> Path:
     """Grouped bars of Table I: ours (with CI) per policy and N, the paper's values as dots."""

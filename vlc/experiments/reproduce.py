@@ -92,7 +92,7 @@ class Preset:
     oracle_kwargs: dict[str, dict[str, Any]] = field(default_factory=lambda: {
         "physical": {"replan_m": 5.0, "hover_kwargs": {"grid_xy": 3, "grid_z": 2, "refine_iters": 3,
                                                        "led_swaps": False}},
-        "paper": {"replan_m": 15.0, "hover_kwargs": {"grid_xy": 3, "grid_z": 2, "refine_iters": 2,
+        "paper": {"replan_m": 20.0, "hover_kwargs": {"grid_xy": 3, "grid_z": 2, "refine_iters": 2,
                                                      "led_swaps": False}}})
     users: dict[str, tuple[int, ...]] = field(default_factory=lambda: {"paper": (5, 10, 15, 20, 25, 30)})
     user_factors: tuple[float, ...] = (0.25, 0.5, 1.0, 1.5, 2.0)
@@ -105,7 +105,7 @@ _CHEAP_ORACLE: dict[str, Any] = {"replan_m": 1e9, "hover_kwargs": {
 PRESETS: dict[str, Preset] = {
     "smoke": Preset(name="smoke", tasks=3, sweep_tasks=2, oracle_tasks=1, oracle_tasks_by_profile={},
                     oracle_sweep_tasks=1,
-                    n_slots=6, ppo_steps=2048,
+                    n_slots=4, ppo_steps=2048,
                     users={"paper": (10, 30)}, user_factors=(0.5, 1.0), p_max_factors=(0.5, 1.0),
                     r_min_factors=(0.5, 1.0), oracle_sweep_profiles=(),
                     oracle_kwargs={"physical": _CHEAP_ORACLE, "paper": _CHEAP_ORACLE}),
@@ -395,11 +395,13 @@ def assemble(preset: Preset, jobs: list[EvalJob], results: list[dict[str, Any] |
         conv["ppo"] = ppo.get("history") if ppo else None
         g = by.get((prof, "table", "greedy", n_conv, None))
         conv["greedy"] = _summ(g, "p_tot")
+        g_feas = _summ(g, "feasible")
         out[prof] = {
             "nominal": {"n_users": k0, "p_max_w": base.comm.p_max_w, "r_min_bit_s_hz": base.comm.r_min_bit_s_hz,
                         "n_slots": preset.n_slots or base.flight.n_slots, "params": base.to_dict()},
             "table1": table, "headlines": heads, "power_meta_vs_sac": meta_sac, "fig3_comparisons": fig3_cmp,
-            "sweeps": sweeps, "fig2": {"n_leds": n_conv, "curves": conv},
+            "sweeps": sweeps, "fig2": {"n_leds": n_conv, "curves": conv,
+                                       "greedy_feasible": g_feas["mean"] if g_feas else None},
         }
     return out
 
@@ -433,6 +435,7 @@ def make_figures(report: dict[str, Any], out_dir: Path) -> dict[str, list[str]]:
         POLICY_MARKERS,
         POLICY_STYLES,
         Series,
+        plot_convergence,
         plot_series,
         plot_table_bars,
     )
@@ -459,17 +462,14 @@ def make_figures(report: dict[str, Any], out_dir: Path) -> dict[str, list[str]]:
         files.append(str(p.relative_to(out_dir)))
         # Fig. 2 convergence
         conv = d["fig2"]["curves"]
-        series = []
-        for algo, style in (("meta-sac", "-"), ("sac", "--"), ("ppo", "-.")):
-            hist = conv.get(algo)
-            if hist:
-                series.append(Series(label=algo, x=[h.get("episodes", i + 1) for i, h in enumerate(hist)],
-                                     mean=[h["p_tot_w"] for h in hist], linestyle=style, marker=None))
         g = conv.get("greedy")
-        hl = [("greedy (evaluation)", g["mean"], g["low"], g["high"])] if g else []
-        p = plot_series(series, xlabel="training episodes", ylabel="mean P_tot per slot [W]",
-                        title=f"Fig. 2: convergence, N = {d['fig2']['n_leds']} ({prof})",
-                        path=fig_dir / f"fig2_convergence_{prof}.png", note=note, hlines=hl)
+        p = plot_convergence({k: conv.get(k) or [] for k in ("meta-sac", "sac", "ppo")},
+                             greedy=(g["mean"], g["low"], g["high"]) if g else None,
+                             greedy_feasible=d["fig2"].get("greedy_feasible"),
+                             title=f"Fig. 2: convergence, N = {d['fig2']['n_leds']} ({prof})",
+                             path=fig_dir / f"fig2_convergence_{prof}.png",
+                             note=f"profile {prof}; SAC/Meta-SAC: held-out evaluation during uav-vlc "
+                             "train; PPO: training rollouts; greedy: this evaluation")
         files.append(str(p.relative_to(out_dir)))
         # Figs. 3-5
         spec = {"users": ("Fig. 3: P_tot vs K", "K (users)", "P_tot [W]", "fig3_ptot_vs_k"),
@@ -515,7 +515,8 @@ def render_markdown(report: dict[str, Any]) -> str:
         f"- command: `{report['command']}`",
         f"- date: {report['date']} ; machine: {report['machine']}",
         f"- wall time: {report['wall_s']:.0f} s ; runs: {report['runs']['executed']} executed, "
-        f"{report['runs']['cached']} from cache, {report['runs']['failed']} failed ; workers: {report['workers']}",
+        f"{report['runs']['cached']} from cache, {report['runs']['failed']} failed, "
+        f"{report['runs'].get('skipped', 0)} skipped (time budget) ; workers: {report['workers']}",
         f"- held-out task seed: {pre['seed']} (stream `SeedSequence(({pre['seed']}, EVAL_STREAM))`), "
         f"{pre['tasks']} tasks per Table I run, {pre['sweep_tasks']} per sweep run, oracle "
         f"{pre['oracle_tasks']} ({', '.join(f'{k}: {v}' for k, v in pre['oracle_tasks_by_profile'].items()) or 'all profiles'}) "
@@ -528,6 +529,9 @@ def render_markdown(report: dict[str, Any]) -> str:
     ]
     if report.get("notes"):
         lines += ["Runs that could not be planned (no model):", ""] + [f"- {n}" for n in _condense(report["notes"])] + [""]
+    if report.get("not_run"):
+        lines += ["Runs not done (time budget; a rerun continues from the cache):", ""] + [
+            f"- {n}" for n in report["not_run"]] + [""]
     ppo = report.get("ppo") or {}
     if ppo:
         lines += ["PPO models:", ""] + [
@@ -637,6 +641,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--oracle-tasks", type=int, default=None, help="override the preset's oracle tasks")
     parser.add_argument("--ppo-steps", type=int, default=None, help="override the preset's PPO steps")
     parser.add_argument("--no-oracle-sweeps", action="store_true", help="oracle only in Table I")
+    parser.add_argument("--time-budget", type=float, default=None, metavar="SECONDS",
+                        help="start no new run after this many seconds; write the report from the runs done")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
 
 
@@ -650,20 +656,29 @@ def _machine() -> str:
 
 
 def reproduce(preset: Preset, out: Path, *, workers: int = 2, ray_address: str | None = None,
-              progress: bool = True, command: str = "", clock: Any = None, now: str = "") -> dict[str, Any]:
-    """Run the whole reproduction into ``out``; returns the report (also in results.json)."""
+              progress: bool = True, command: str = "", clock: Any = None, now: str = "",
+              time_budget_s: float | None = None) -> dict[str, Any]:
+    """Run the whole reproduction into ``out``; returns the report (also in results.json).
+
+    time_budget_s (needs ``clock``): once exceeded no new run starts; the report is written
+    from the runs done (the others are listed as skipped; a rerun continues from the cache).
+    """
     from vlc.experiments.cache import ResultCache, run_all
 
     t0 = clock() if clock else math.nan
     out.mkdir(parents=True, exist_ok=True)
     cache = ResultCache(out / "cache")
-    totals = {"executed": 0, "cached": 0, "failed": 0}
+    totals = {"executed": 0, "cached": 0, "failed": 0, "skipped": 0}
     failed: dict[str, str] = {}
+
+    def should_stop() -> bool:
+        return bool(time_budget_s is not None and clock is not None and clock() - t0 > time_budget_s)
 
     def tally(st: Any) -> None:
         totals["executed"] += st.executed
         totals["cached"] += st.cached
         totals["failed"] += st.failed
+        totals["skipped"] += st.skipped
         failed.update(st.errors)
 
     # 1. PPO training
@@ -694,7 +709,7 @@ def reproduce(preset: Preset, out: Path, *, workers: int = 2, ray_address: str |
         if hit is not None and not Path(hit["path"]).exists():
             cache.path(config_hash(c)).unlink(missing_ok=True)
     train_res, st = run_all(train_cfgs, execute, cache, workers=workers, ray_address=ray_address,
-                            progress=progress, desc="train PPO")
+                            progress=progress, desc="train PPO", should_stop=should_stop)
     tally(st)
     ppo_runs = {k: r for k, r in zip(train_keys, train_res, strict=True) if r is not None}
     for k, path in reused.items():
@@ -710,16 +725,19 @@ def reproduce(preset: Preset, out: Path, *, workers: int = 2, ray_address: str |
     order = sorted(range(len(jobs)), key=lambda i: (jobs[i].label != "oracle", jobs[i].label not in (*LEARNED, "ppo")))
     cfgs = [jobs[i].config() for i in order]
     res_sorted, st = run_all(cfgs, execute, cache, workers=workers, ray_address=ray_address,
-                             progress=progress, desc="evaluate")
+                             progress=progress, desc="evaluate", should_stop=should_stop)
     tally(st)
     results: list[dict[str, Any] | None] = [None] * len(jobs)
     for pos, i in enumerate(order):
         results[i] = res_sorted[pos]
+    not_run = [f"{j.profile}: {j.label} N={j.params.led.n_leds} ({j.group}{'' if j.x is None else f' = {j.x:g}'})"
+               for j, r in zip(jobs, results, strict=True)
+               if r is None and config_hash(j.config()) not in failed]
 
     report: dict[str, Any] = {
         "preset": {**asdict(preset), "profiles": list(preset.profiles)},
         "command": command, "date": now, "machine": _machine(), "workers": workers if ray_address is None else f"ray {ray_address}",
-        "notes": notes, "failed": failed,
+        "notes": notes, "failed": failed, "not_run": not_run,
         "paper": {"table1": PAPER_TABLE1, "headlines": {k: v[0] for k, v in PAPER_HEADLINES.items()}},
         "ppo": {f"{p}|{n}": {k: r.get(k) for k in ("path", "wall_s", "committed", "total_steps", "command")}
                 for (p, n), r in ppo_runs.items()},
@@ -763,12 +781,14 @@ def run(args: argparse.Namespace) -> int:
     now = datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC")
     try:
         report = reproduce(preset, args.out, workers=args.workers, ray_address=args.ray,
-                           progress=not args.no_progress, command=command, clock=time.perf_counter, now=now)
+                           progress=not args.no_progress, command=command, clock=time.perf_counter, now=now,
+                           time_budget_s=args.time_budget)
     except RuntimeError as exc:  # e.g. --ray without ray installed
         print(f"uav-vlc reproduce: {exc}", file=sys.stderr)
         return 2
     r = report["runs"]
     print(f"reproduce: {r['executed']} runs executed, {r['cached']} cached, {r['failed']} failed, "
+          f"{r['skipped']} skipped, "
           f"{report['wall_s']:.0f} s; wrote {args.out / 'results.md'}, {args.out / 'results.json'}, "
           f"{sum(len(v) for v in report['figures'].values())} figures")
     return 1 if r["failed"] else 0

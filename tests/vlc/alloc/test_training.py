@@ -55,7 +55,8 @@ def _toy_batches(n_obs, n_act, t=3, b=16, seed=0):
 def test_first_order_meta_gradient_is_query_gradient_at_adapted_critic():
     """First order: d(query loss)/d(psi) = grad of the query loss at psi - lr grad(support loss)."""
     n_obs, n_act = 5, 3
-    cfg = MetaSACConfig(hidden=(8,), n_tasks=3, meta_batch=3, inner_lr=0.05, first_order=True, refresh_tasks=1)
+    cfg = MetaSACConfig(hidden=(8,), n_tasks=3, meta_batch=3, inner_lr=0.05, first_order=True, refresh_tasks=1,
+                        inner_clip=1e9)  # no clipping: the reference below is the plain SGD step
     torch.manual_seed(0)
     agent = SACAgent(n_obs, n_act, cfg)
     sup, qry = _toy_batches(n_obs, n_act)

@@ -68,3 +68,16 @@ def test_hash_is_order_independent_and_content_sensitive(tmp_path):
     cache.path(key).write_text("{not json")
     assert cache.get(key) is None  # a corrupt entry is rerun, not trusted
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".tmp-")]
+
+
+def test_should_stop_skips_the_remaining_runs(tmp_path):
+    CALLS.clear()
+    cache = ResultCache(tmp_path)
+    configs = [{"x": i} for i in range(5)]
+    res, st = run_all(configs, _count_in_process, cache, workers=0, progress=False,
+                      should_stop=lambda: len(CALLS) >= 2)
+    assert st.executed == 2 and st.skipped == 3 and len(CALLS) == 2
+    assert res[:2] == [{"y": 0}, {"y": 1}] and res[2:] == [None, None, None]
+    # the rerun continues where it stopped
+    _, st2 = run_all(configs, _count_in_process, cache, workers=0, progress=False)
+    assert st2.cached == 2 and st2.executed == 3
