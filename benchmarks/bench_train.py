@@ -91,7 +91,7 @@ def curves(args: argparse.Namespace) -> None:
         axes[1, j].set_ylabel("feasible slots [%]")
         axes[1, j].set_xlabel("training episodes (missions)")
         axes[0, j].legend(fontsize=8)
-    fig.suptitle(f"Held-out tasks ({args.eval_tasks}), profile {args.profile}; {STAMP}", fontsize=9)
+    fig.suptitle(f"Held-out tasks ({args.eval_tasks}), profile {args.profile}\n{STAMP}", fontsize=9)
     fig.tight_layout()
     fig.savefig(FIG / "learning_curves.png", dpi=110)
     Path("docs/bench_train_curves.md").write_text("\n".join(lines) + "\n")

@@ -255,8 +255,17 @@ class Companion:
         else:
             self._set_phase(Phase.WAIT_PILOT)
             self._event("waiting_for_pilot", note="arm and take off; the companion takes over in the air")
-            await wait_for_condition(st, clock, lambda: st.armed and st.pos_m[2] > 2.0,
-                                     1e9, "the pilot to arm and take off")
+            # Airborne and steady (hovering for 2 s): the pilot's take-off is over.
+            steady_since = [math.inf]
+
+            def airborne_and_steady() -> bool:
+                if st.armed and st.pos_m[2] > 2.0 and np.linalg.norm(st.vel_m_s) < 0.5:
+                    steady_since[0] = min(steady_since[0], clock.now())
+                    return clock.now() - steady_since[0] >= 2.0
+                steady_since[0] = math.inf
+                return False
+
+            await wait_for_condition(st, clock, airborne_and_steady, 1e9, "the pilot to arm and take off")
         if not st.in_our_mode:
             self._set_phase(Phase.PRESTREAM)
             self.stream.start(HoldTarget(st.pos_m))

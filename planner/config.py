@@ -45,6 +45,7 @@ class PlannerConfig:
     check_tol: float = 1e-6  # post-solve constraint check (absolute, m, m/s, m/s^2)
     max_iter: int = 200
     fatrop_max_iter: int = 60  # fatrop gives up sooner; IPOPT then solves the same problem
+    warm_max_iter: int = 50  # a warm-started IPOPT solve that stalls is retried cold
     warm_duals: bool = True  # warm start with the previous dual values too (not only primal)
     ipopt_compact: bool = True  # IPOPT on node variables (q, v) instead of the stage-wise OCP
 
@@ -64,7 +65,7 @@ class PlannerConfig:
         for name in ("box_margin_m", "w_vel", "w_tail", "w_pos", "w_energy", "w_jerk", "w_fastest"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"PlannerConfig.{name} must be >= 0, got {getattr(self, name)!r}")
-        for name in ("horizon_slots", "max_iter", "fatrop_max_iter"):
+        for name in ("horizon_slots", "max_iter", "fatrop_max_iter", "warm_max_iter"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ValueError(f"PlannerConfig.{name} must be an integer >= 1, got {v!r}")

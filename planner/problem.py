@@ -258,6 +258,7 @@ def ipopt_options(cfg: PlannerConfig, warm: bool) -> dict[str, Any]:
     }
     if warm:
         o.update({
+            "ipopt.max_iter": min(cfg.max_iter, cfg.warm_max_iter),
             "ipopt.warm_start_init_point": "yes",
             "ipopt.warm_start_bound_push": 1e-9,
             "ipopt.warm_start_bound_frac": 1e-9,

@@ -107,6 +107,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--signing-key", type=_key, default=None, metavar="HEX",
                         help="MAVLink 2 signing key, 64 hex chars")
     parser.add_argument("--seed", type=int, default=0, help="seed of the mock's RNG (default 0)")
+    parser.add_argument("--list-params", action="store_true",
+                        help="print the flavour's parameters (name, default, range, meaning) and exit")
     parser.add_argument("--duration", type=_positive, default=None, metavar="S",
                         help="exit after S sim seconds (default: run until SIGTERM/SIGINT)")
     g = parser.add_argument_group("faults (sim seconds)")
@@ -181,6 +183,15 @@ def run(args: argparse.Namespace) -> int:
         clients.setLevel(logging.INFO)  # "client appeared / lost" lines are always shown
     if not logging.getLogger().handlers:
         logging.basicConfig(level=logging.WARNING, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    if getattr(args, "list_params", False):
+        from sitl_mock.modes import Flavor
+        from sitl_mock.parameters import ARDUCOPTER_PARAMS, PX4_PARAMS
+
+        specs = PX4_PARAMS if Flavor(args.flavor) is Flavor.PX4 else ARDUCOPTER_PARAMS
+        for spec in sorted(specs, key=lambda x: x.name):
+            kind = "int" if spec.is_int else "float"
+            print(f"{spec.name:18s} {spec.default:<8g} {kind:5s} [{spec.lo:g}, {spec.hi:g}]  {spec.doc}")
+        return 0
     try:
         return asyncio.run(_serve(args))
     except (MockError, ParamError, LinkError) as exc:

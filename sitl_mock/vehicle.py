@@ -173,7 +173,15 @@ class PointMass:
 
         # desired velocity
         if target.pos_m is not None:
-            v_des = [lim.pos_gain_1_s * (target.pos_m[i] - self.pos_m[i]) for i in range(3)]
+            # "square-root controller" (as ArduPilot's position controller): proportional
+            # near the target, and never faster than the speed from which the acceleration
+            # limit can still stop the vehicle at the target, so it does not overshoot
+            dn, de = target.pos_m[0] - self.pos_m[0], target.pos_m[1] - self.pos_m[1]
+            dd = target.pos_m[2] - self.pos_m[2]
+            dxy = math.hypot(dn, de)
+            s_xy = _sqrt_speed(dxy, lim.pos_gain_1_s, 0.8 * a_xy_max)
+            k = s_xy / dxy if dxy > 1e-9 else 0.0
+            v_des = [k * dn, k * de, math.copysign(_sqrt_speed(abs(dd), lim.pos_gain_1_s, 0.8 * a_z_max), dd)]
             if target.vel_m_s is not None:
                 v_des = [v_des[i] + target.vel_m_s[i] for i in range(3)]
         elif target.vel_m_s is not None:
@@ -219,8 +227,20 @@ class PointMass:
         # feed-forward cancels the part due to the vehicle's velocity, so what is left is a
         # disturbance drag * wind that the velocity integrator has to learn
         acc = [a_cmd[i] + lim.drag_1_s * wind_ned_m_s[i] for i in range(3)]
+        v_old_xy = math.hypot(self.vel_m_s[0], self.vel_m_s[1])
+        vz_old = self.vel_m_s[2]
         for i in range(3):
             self.vel_m_s[i] += acc[i] * dt_s
+        if v_des is not None:
+            # speed governor: the controller may not push past the speed limits (a speed
+            # already above them, e.g. after a limit was lowered, is only not increased)
+            h = math.hypot(self.vel_m_s[0], self.vel_m_s[1])
+            cap = max(v_xy_max, v_old_xy)
+            if h > cap:
+                self.vel_m_s[0] *= cap / h
+                self.vel_m_s[1] *= cap / h
+            self.vel_m_s[2] = max(min(-v_up, vz_old), min(max(v_dn, vz_old), self.vel_m_s[2]))
+        for i in range(3):
             self.pos_m[i] += self.vel_m_s[i] * dt_s
         self.acc_m_s2 = acc
         self._yaw(dt_s, target)
@@ -268,3 +288,12 @@ class PointMass:
         g = GRAVITY_M_S2 - self.acc_m_s2[2]
         g = g if g > 1.0 else 1.0
         return math.atan2(a_right, g), -math.atan2(a_fwd, g)
+
+
+def _sqrt_speed(dist_m: float, gain_1_s: float, accel_m_s2: float) -> float:
+    """Speed [m/s] towards a target ``dist_m`` away: ``gain * d`` close in, ``sqrt(2 a d)``
+    beyond the point where the two meet (the fastest speed that can still stop in time)."""
+    d_lin = accel_m_s2 / (gain_1_s * gain_1_s)  # where gain * d = sqrt(2 a (d - d_lin / 2))
+    if dist_m <= d_lin:
+        return gain_1_s * dist_m
+    return math.sqrt(2.0 * accel_m_s2 * (dist_m - 0.5 * d_lin))

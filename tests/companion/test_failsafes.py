@@ -237,3 +237,37 @@ async def test_allocator_and_planner_failures_fall_back(tmp_path, monkeypatch):
     assert pf and "Infeasible" in pf[0]["status"]
     assert all("Infeasible" in e["status"] or e["status"] in ("timeout", "busy") for e in pf)
     assert_within_limits(comp)  # the hold brakes within the planner's own limit
+
+
+async def test_without_auto_arm_waits_for_the_pilot(tmp_path):
+    # ArduPilot: the pilot (GCS here) arms and takes off, then flies LOITER; only then does the
+    # companion pre-stream and ask for GUIDED, once. It never arms by itself.
+    from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+    async def during(comp, gcs):
+        async with asyncio.timeout(30):
+            while str(comp.phase) != "wait_pilot":
+                await asyncio.sleep(0.02)
+        await asyncio.sleep(2.0 / 8)  # 2 sim s: the companion must not arm meanwhile
+        assert not gcs.state.armed
+        await gcs.set_mode(ARDUPILOT.offboard_mode)
+        while True:  # arm (refused until the mock is ready), then take off
+            gcs.link.send(gcs.link.mav.command_long_encode(1, 1, mavlink2.MAV_CMD_COMPONENT_ARM_DISARM,
+                                                           0, 1, 0, 0, 0, 0, 0, 0))
+            await asyncio.sleep(0.1)
+            if gcs.state.armed:
+                break
+        gcs.link.send(gcs.link.mav.command_long_encode(1, 1, mavlink2.MAV_CMD_NAV_TAKEOFF, 0,
+                                                       0, 0, 0, 0, 0, 0, 8.0))
+        while gcs.state.pos_m[2] < 7.5:
+            await asyncio.sleep(0.02)
+        await gcs.set_mode(5)  # LOITER: the pilot flies; the companion takes over from here
+
+    result, comp, _ = await fly(tmp_path, flavor="ardupilot", slots=4, gcs=True, during=during,
+                                cfg={"mission": {"auto_arm": False}})
+    assert result.ok and result.home_error_m < 1.0
+    ours = [m for _, m in read_tlog(tmp_path / "flight.tlog")
+            if m.get_srcComponent() == 191 and m.get_type() == "COMMAND_LONG"]
+    assert not [m for m in ours if m.command in (mavlink2.MAV_CMD_COMPONENT_ARM_DISARM,
+                                                 mavlink2.MAV_CMD_NAV_TAKEOFF) and m.param1 == 1]
+    assert _events(comp, "waiting_for_pilot") and _events(comp, "entered_mode")

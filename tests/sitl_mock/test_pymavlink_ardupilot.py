@@ -134,3 +134,11 @@ def test_uav_vlc_sitl_subcommand(capsys: pytest.CaptureFixture[str]) -> None:
                "--duration", "1"])
     out = capsys.readouterr().out
     assert rc == 0 and out.startswith("sitl_mock: ready sysid=1 flavor=ardupilot links=udpin://127.0.0.1:")
+
+
+def test_cli_lists_parameters() -> None:
+    r = subprocess.run([sys.executable, "-m", "sitl_mock", "--flavor", "px4", "--list-params"],
+                       capture_output=True, text=True, timeout=30)
+    assert r.returncode == 0
+    names = [line.split()[0] for line in r.stdout.splitlines()]
+    assert "COM_OF_LOSS_T" in names and "COM_OBL_RC_ACT" in names and "GUID_TIMEOUT" not in names

@@ -107,9 +107,11 @@ def test_position_control_reaches_targets_within_limits(n: float, e: float, up: 
     tgt = Target(pos_m=(n, e, -up), speed_xy_m_s=v_max, accel_xy_m_s2=a_max)
     cap = min(v_max, VehicleLimits().max_speed_xy_m_s)
     top_speed = 0.0
-    for _ in range(round(90.0 / 0.02)):
+    # time to get there at the caps (climb 3 m/s default) plus 20 s to settle
+    budget_s = math.hypot(n, e) / cap + up / 3.0 + 20.0
+    for _ in range(round(budget_s / 0.02)):
         pm.step(0.02, tgt, (0.0, 0.0, 0.0))
         top_speed = max(top_speed, math.hypot(pm.vel_m_s[0], pm.vel_m_s[1]))
         assert pm.pos_m[2] <= 0.0  # never below the ground
     assert top_speed <= cap + 0.05  # the speed cap holds all the way
-    assert math.dist(pm.pos_m, (n, e, -up)) < 0.1  # and the target is reached (90 s is enough)
+    assert math.dist(pm.pos_m, (n, e, -up)) < 0.1  # and the target is reached in that time

@@ -11,7 +11,7 @@ TensorBoard scalars (``--logdir``, default ``runs/<name>``), checkpoints every
 ``--checkpoint-every`` seconds (``runs/<name>/checkpoint.pt``; ``--resume`` continues from
 it) and writes the policy file ``OUT`` plus the
 learning curve ``OUT.json`` at the end. Ctrl-C stops cleanly: the checkpoint and the policy
-file are written before exiting with status 130.
+file are written before exiting with status 130 (SIGTERM likewise).
 """
 
 from __future__ import annotations
@@ -186,6 +186,11 @@ def run(args: argparse.Namespace) -> int:
                     hidden=cfg.hidden, info=info, critic=critic, log_alpha=log_alpha)
         curve_path.write_text(json.dumps({"info": info, "curve": curve}, indent=1))
 
+    def on_sigterm(signum: int, frame: Any) -> None:
+        raise KeyboardInterrupt  # a kill stops as cleanly as Ctrl-C
+
+    import signal
+    previous = signal.signal(signal.SIGTERM, on_sigterm)
     t0 = time.perf_counter()
     last_ckpt = t0
     next_eval = (trainer.env_steps // eval_every) * eval_every if curve else 0
@@ -224,6 +229,7 @@ def run(args: argparse.Namespace) -> int:
               "(resume with --resume)", file=sys.stderr)
         status = 130
     finally:
+        signal.signal(signal.SIGTERM, previous)
         bar.close()
         if writer:
             writer.close()
