@@ -77,9 +77,9 @@ def make_batch(seed: int = 0) -> tuple[Any, ...]:
     return p, h, hh, w, mask, i_dc, uav, vel
 
 
-def bench_evaluate(repeats: int) -> list[tuple[str, float]]:
+def bench_evaluate(repeats: int) -> list[tuple[str, float, float]]:
     p, h, hh, w, mask, i_dc, pos, vel = make_batch()
-    rows: list[tuple[str, float]] = []
+    rows: list[tuple[str, float, float]] = []
     n_loop = 256  # slots per timing of the numpy loop
 
     def loop(validate: bool) -> None:
@@ -117,24 +117,27 @@ def bench_evaluate(repeats: int) -> list[tuple[str, float]]:
             tune_allocator_for_batches()
         tag = "allocator tuned" if tuned else "default allocator"
         times: dict[str, list[float]] = {v[0]: [] for v in variants}
+        cpu: dict[str, list[float]] = {v[0]: [] for v in variants}
         for rnd in range(repeats + 2):
             for name, _, threads, fn in variants:
                 if name.startswith("numpy") and rnd % 4:
                     continue  # the slow loop every fourth round only
                 torch.set_num_threads(threads)
-                t0 = time.perf_counter()
+                t0, c0 = time.perf_counter(), time.process_time()
                 fn()
                 if rnd >= 2:  # two warm-up rounds
                     times[name].append(time.perf_counter() - t0)
+                    cpu[name].append(time.process_time() - c0)
         for name, n_slots, _, _ in variants:
             if times[name]:
-                rows.append((f"{name}, {tag}", n_slots / statistics.median(times[name])))
+                rows.append((f"{name}, {tag}", n_slots / statistics.median(times[name]),
+                             n_slots / statistics.median(cpu[name])))
     torch.set_num_threads(1)
     # numpy == torch check on this batch (so the speed is of the right numbers)
     m_np = evaluate_slot(h, hh, w, mask, i_dc, p, pos_m=pos, vel_m_s=vel, prev_vel_m_s=vel)
     m_t = eager()
     err = float(np.max(np.abs(m_t.rates_bit_s_hz.double().numpy() - m_np.rates_bit_s_hz)))
-    rows.append((f"check: max |rate torch f32 - numpy f64| = {err:.2e} bit/s/Hz", float("nan")))
+    rows.append((f"check: max |rate torch f32 - numpy f64| = {err:.2e} bit/s/Hz", float("nan"), float("nan")))
     return rows
 
 
@@ -151,14 +154,16 @@ def bench_oracle(repeats: int) -> list[tuple[str, float, str]]:
     print(f"  oracle instance ready ({note})", flush=True)
     for be, reps in (("clarabel", repeats), ("cvxpy", max(3, repeats // 3)), ("casadi", 1)):
         print(f"  timing solve_slot backend {be} (paper) ...", flush=True)
-        if be != "casadi":
+        if be == "casadi":  # one call only: SuperSCS runs into its iteration limit here
+            t_start = time.perf_counter()
+            r = solve_slot(h, mask, order, pp, backend=be)
+            t = time.perf_counter() - t_start
+        else:
             solve_slot(h, mask, order, pp, backend=be)  # build / compile once
-        t = median_time(lambda be=be: solve_slot(h, mask, order, pp, backend=be), reps,
-                        warmup=0 if be == "casadi" else 1)
-        r = solve_slot(h, mask, order, pp, backend=be) if be != "casadi" else None
-        res = r.status if r is not None else "see the physical row (one timed call only)"
+            t = median_time(lambda be=be: solve_slot(h, mask, order, pp, backend=be), reps, warmup=1)
+            r = solve_slot(h, mask, order, pp, backend=be)
         out.append((f"solve_slot {be}, paper K=30 N=20 N_a=10 ({note})", t * 1e3,
-                    f"{res}" + (f", P_led {r.p_led_w * 1e3:.3f} mW" if r is not None and r.feasible else "")))
+                    r.status[:60] + (f", P_led {r.p_led_w * 1e3:.3f} mW" if r.feasible else "")))
     ph = profile("physical")
     task = sample_task(np.random.default_rng(2), ph)
     pos = np.array([*task.hotspot_center_m[:2], 10.0])
@@ -198,12 +203,12 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     print("evaluate_slot ...", flush=True)
     ev = bench_evaluate(args.repeats)
-    for name, v in ev:
-        print(f"  {name}: {v:,.0f} slots/s", flush=True)
+    for name, v, vc in ev:
+        print(f"  {name}: {v:,.0f} slots/s ({vc:,.0f} per CPU second)", flush=True)
     orc = [] if args.skip_oracle else bench_oracle(args.repeats)
     for name, v, note in orc:
         print(f"  {name}: {v:.1f} ms {note}", flush=True)
-    bases = {n.rsplit(", ", 1)[-1]: v for n, v in ev if n.startswith("numpy per-slot loop, validate=False")}
+    bases = {n.rsplit(", ", 1)[-1]: v for n, v, _ in ev if n.startswith("numpy per-slot loop, validate=False")}
     load = os.getloadavg()
     lines = ["# Benchmark: system model and oracle", "",
              f"Command: `python benchmarks/bench_model.py {' '.join(argv if argv is not None else sys.argv[1:])}`  ",
@@ -214,14 +219,20 @@ def main(argv: list[str] | None = None) -> int:
              "(interleaved), so load changes hit all alike. Absolute numbers move with the load; "
              "the ratios in one run are what to compare.", "",
              f"## evaluate_slot, N = {N}, K = {K}", "",
-             "| variant | slots/s | vs. numpy loop (same allocator) |", "|---|---|---|"]
-    for name, v in ev:
+             "| variant | slots/s (wall) | vs. numpy loop (same allocator) | slots per CPU second |",
+             "|---|---|---|---|"]
+    for name, v, vc in ev:
         if np.isnan(v):
-            lines.append(f"| {name} | - | - |")
+            lines.append(f"| {name} | - | - | - |")
         else:
             base = bases.get(name.rsplit(", ", 1)[-1], float("nan"))
-            lines.append(f"| {name} | {v:,.0f} | {v / base:.1f}x |")
-    lines += ["", "Anchors from the issue (quick prototype, same machine): numpy loop ~26 000, "
+            lines.append(f"| {name} | {v:,.0f} | {v / base:.1f}x | {vc:,.0f} |")
+    lines += ["", "Slots per CPU second (process time, all threads) is what a 1-thread variant "
+              "would reach with a core of its own; for 2 threads it counts both threads' time. "
+              "With the load average above 2 the two-thread variants lose most of their time "
+              "waiting for a second core that other jobs hold (the synchronisation between the "
+              "two threads then dominates); on this shared machine train with one thread.", "",
+              "Anchors from the issue (quick prototype, same machine): numpy loop ~26 000, "
               "eager torch ~170 000, torch.compile ~350 000 slots/s (f32, B = 1024, 2 threads); "
               "goal >= 400 000 slots/s.", ""]
     if orc:

@@ -383,7 +383,7 @@ def modes(args: argparse.Namespace) -> None:
 def models_readme(args: argparse.Namespace) -> None:
     """models/README.md from the policy files' own records (command, seed, budget, result)."""
     rows = []
-    for f in sorted(MODELS_DIR.glob("*.json")):
+    for f in sorted([*MODELS_DIR.glob("meta-sac_*.json"), *MODELS_DIR.glob("sac_*.json")]):
         info = json.loads(f.read_text())["info"]
         ev = info.get("eval") or {}
         rows.append(f"| `{f.with_suffix('.pt').name}` | `{info['command']}` | {info['seed']} | {info['env_steps']} | "

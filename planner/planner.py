@@ -61,6 +61,7 @@ class _Warm:
     lam_g: np.ndarray
     slots_left: int
     compact: bool
+    kind: tuple[str, bool, bool] = ("", False, False)  # mode, velocity wish, position wish
 
 
 class Planner:
@@ -316,9 +317,17 @@ class Planner:
             x[dai] = np.diff(a, axis=0)
         return x
 
-    def _shifted_warm(self, slots: int, prob: Problem) -> _Warm | None:
+    def _shifted_warm(self, slots: int, prob: Problem, kind: tuple[str, bool, bool]
+                      ) -> _Warm | None:
+        """The previous solution shifted to this call, or None for a cold start.
+
+        Cold when there is none, a new mission began, the layout differs, or the kind of
+        problem changed (mode, or which wishes are given): a solution of a different
+        objective sits on a different active set, and warm-starting the interior point
+        from it took more iterations than a cold start (71 against 31 in one measured case).
+        """
         w = self._warm
-        if w is None or slots > w.slots_left or w.compact != prob.lay.compact:
+        if w is None or slots > w.slots_left or w.compact != prob.lay.compact or w.kind != kind:
             return None
         H = self.problem.H
         s = min(w.slots_left - slots, H)
@@ -342,7 +351,7 @@ class Planner:
             return np.concatenate([new.ravel(), vec[lay.ngs * H:]])
 
         return _Warm(shift(w.x, lay.nst, lay.nlast), shift(w.lam_x, lay.nst, lay.nlast),
-                     shift_g(w.lam_g), slots, lay.compact)
+                     shift_g(w.lam_g), slots, lay.compact, kind)
 
     def _solve(self, mode: str, q0: np.ndarray, v0: np.ndarray, home: np.ndarray, slots: int,
                wv: np.ndarray | None, wq: np.ndarray | None, a_prev: np.ndarray | None,
@@ -356,7 +365,8 @@ class Planner:
                 self._fallback = Problem(cfg, cfg.horizon_slots, "ipopt")
             prob = self._fallback
         b = self._bounds(mode, q0, v0, home, slots, wv, wq, a_prev, prob)
-        warm = self._shifted_warm(slots, prob)
+        kind = (mode, wv is not None, wq is not None)
+        warm = self._shifted_warm(slots, prob, kind)
         args: dict[str, Any] = {k: b[k] for k in ("lbx", "ubx", "lbg", "ubg", "p")}
         if warm is not None:
             x0 = warm.x.copy()
@@ -415,7 +425,7 @@ class Planner:
             raise PlannerError(status, stats)
         x = np.asarray(sol["x"]).ravel()
         self._warm = _Warm(x, np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_g"]).ravel(),
-                           slots, prob.lay.compact)
+                           slots, prob.lay.compact, kind)
         traj = self._trajectory(x, mode, q0, v0, home, slots, M, bool(b["receding"]), status,
                                 solve_ms, stats, reason, prob)
         return traj

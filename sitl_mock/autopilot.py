@@ -1097,8 +1097,9 @@ class MockAutopilot(TelemetryMixin):
 
     def _accept_setpoint(self, ls: _LinkState, sp: Setpoint, frame: int, type_mask: int) -> None:
         if self.flavor is Flavor.ARDUPILOT:
-            if self.mode.name != "GUIDED" or self._guided_takeoff:
-                return  # ArduCopter ignores setpoints outside GUIDED (and while taking off)
+            if self.mode.name != "GUIDED":
+                return  # ArduCopter ignores setpoints outside GUIDED
+            self._guided_takeoff = False  # a target during the GUIDED takeoff takes over from it
             self._setpoint = sp
             self._guided_stopped = False
             self._send(ls, self._msg_position_target(type_mask))

@@ -195,7 +195,9 @@ def evaluate_slot(h_true: Any, h_hat: Any, precoder_a: Any, led_mask: Any, i_dc_
         viol: Any = torch.stack([torch.broadcast_to(torch.as_tensor(c, dtype=dt, device=dev), shape)
                             for c in parts], dim=-1)
     else:
-        viol = np.stack([np.broadcast_to(np.asarray(c, dtype=float), shape) for c in parts], axis=-1)
+        viol = np.empty((*shape, len(parts)))
+        for j, c in enumerate(parts):
+            viol[..., j] = c
     feasible = (viol <= FEASIBILITY_TOL).all(-1)
     return SlotMetrics(
         rates_bit_s_hz=r, sum_rate_bit_s_hz=sum_rate, p_led_w=p_led, p_cir_w=p_cir,

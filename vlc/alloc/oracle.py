@@ -732,7 +732,8 @@ class OracleAllocator:
 
     def __init__(self, params: SystemParams, *, backend: str = "clarabel",
                  consistent_order: bool = False, replan_m: float = 2.0, robust: bool = True,
-                 hover_kwargs: dict[str, Any] | None = None):
+                 hover_kwargs: dict[str, Any] | None = None,
+                 position_kwargs: dict[str, Any] | None = None):
         if backend not in BACKENDS:
             raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
         if robust and backend != "clarabel":
@@ -743,6 +744,8 @@ class OracleAllocator:
         self.consistent_order = consistent_order
         self.replan_m = float(replan_m)
         self.hover_kwargs = dict(hover_kwargs or {})
+        # e.g. {"swap_rounds": 0} for large K, where each SOCP takes tens of ms
+        self.position_kwargs = dict(position_kwargs or {})
         self._target: np.ndarray | None = None
         self._planned_users: np.ndarray | None = None
         self.last_result: OracleResult | None = None
@@ -767,10 +770,10 @@ class OracleAllocator:
         f = p.flight
         h_hat = np.asarray(observation.csi_hat, float)
         res = solve_position(h_hat, p, backend=self.backend, consistent_order=self.consistent_order,
-                             robust=self.robust)
+                             robust=self.robust, **self.position_kwargs)
         if self.robust and not res.feasible:  # no robust solution: the nominal one does better
             nominal = solve_position(h_hat, p, backend=self.backend,
-                                     consistent_order=self.consistent_order)
+                                     consistent_order=self.consistent_order, **self.position_kwargs)
             if nominal.score() < res.score():
                 res = nominal
         self.last_result = res
