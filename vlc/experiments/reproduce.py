@@ -641,6 +641,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--oracle-tasks", type=int, default=None, help="override the preset's oracle tasks")
     parser.add_argument("--ppo-steps", type=int, default=None, help="override the preset's PPO steps")
     parser.add_argument("--no-oracle-sweeps", action="store_true", help="oracle only in Table I")
+    parser.add_argument("--models", type=Path, default=None, metavar="DIR",
+                        help="committed models directory (default: the repository's models/)")
     parser.add_argument("--time-budget", type=float, default=None, metavar="SECONDS",
                         help="start no new run after this many seconds; write the report from the runs done")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
@@ -769,6 +771,12 @@ def run(args: argparse.Namespace) -> int:
     if args.no_oracle_sweeps:
         changes["oracle_in_sweeps"] = False
     preset = replace(preset, **changes)
+    if args.models is not None:
+        if not args.models.is_dir():
+            print(f"uav-vlc reproduce: --models {args.models} is not a directory", file=sys.stderr)
+            return 2
+        global MODELS_DIR
+        MODELS_DIR = args.models.resolve()
     if preset.tasks < 2 or preset.oracle_tasks < 1:
         print(f"uav-vlc reproduce: need --tasks >= 2 and --oracle-tasks >= 1, got {preset.tasks}, "
               f"{preset.oracle_tasks}", file=sys.stderr)
