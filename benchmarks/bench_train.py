@@ -66,6 +66,8 @@ def curves(args: argparse.Namespace) -> None:
     FIG.mkdir(parents=True, exist_ok=True)
     fig, axes = plt.subplots(2, len(args.leds), figsize=(4.2 * len(args.leds), 6.5), squeeze=False)
     lines = ["# Learning curves (held-out tasks)", "", f"Command: `python benchmarks/bench_train.py curves`; {_now()}.", "",
+             "Rows: the snapshot kept in each policy file (best validation return; star in the figure), "
+             "evaluated on the held-out tasks; greedy on the same tasks.", "",
              "| N | allocator | slot-steps | episodes | wall [s] | return | feasible | power [W] | EE [bit/J/Hz] |",
              "|---:|---|---:|---:|---:|---:|---:|---:|---:|"]
     for j, n in enumerate(args.leds):
@@ -74,11 +76,13 @@ def curves(args: argparse.Namespace) -> None:
             f = model_path(algo, params).with_suffix(".json")
             if not f.is_file():
                 continue
-            c = json.loads(f.read_text())["curve"]
+            blob = json.loads(f.read_text())
+            c = blob["curve"]
             ep = [r["episodes"] for r in c]
             axes[0, j].plot(ep, [r["power_w"] for r in c], color=color, label=algo)
             axes[1, j].plot(ep, [100 * r["feasible"] for r in c], color=color, label=algo)
-            r = c[-1]
+            r = blob["info"].get("eval") or c[-1]  # the snapshot in the policy file
+            axes[1, j].plot([r["episodes"]], [100 * r["feasible"]], marker="*", color=color, ms=10)
             lines.append(f"| {n} | {algo} | {r['env_steps']} | {r['episodes']} | {r['wall_s']:.0f} | "
                          f"{r['return']:.2f} | {r['feasible']:.3f} | {r['power_w']:.1f} | {r['ee']:.4f} |")
         tasks = heldout_tasks(params, args.eval_tasks)
