@@ -407,7 +407,12 @@ def models_readme(args: argparse.Namespace) -> None:
         "| file | command | seed | slot-steps | updates | wall [s] | held-out return | feasible | P_tot [W] | EE [bit/J/Hz] |",
         "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|", *rows, "",
         "Held-out evaluation: the deterministic policy on 32 tasks of a seed stream no training run",
-        "draws (`vlc.alloc.train.heldout_tasks`), one mission each, slot means.",
+        "draws (`vlc.alloc.train.heldout_tasks`), one mission each, slot means. The policy file is the",
+        "snapshot with the best return on separate validation tasks (`vlc.alloc.train.validation_tasks`);",
+        "its record and the whole curve are in the `.json`. Action mode `structured`, 64x64 networks,",
+        "first-order Meta-SAC (docs/allocators.md). `ppo_*` files are not written by this command",
+        "(see vlc/alloc/ppo.py).", "",
+        "Regenerate this file with `python benchmarks/bench_train.py models`.",
     ]
     (MODELS_DIR / "README.md").write_text("\n".join(text) + "\n")
     print("\n".join(text))

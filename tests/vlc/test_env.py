@@ -199,3 +199,31 @@ def test_bad_inputs_are_one_line_errors(params):
         BatchedUavVlcEnv(params, 2, action_mode="bogus")  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="tasks"):
         env.reset(sample_tasks(np.random.default_rng(0), params, 3))
+
+
+def test_executed_steps_pass_the_planners_one_step_test(params):
+    """planner.reach.step_ok is the planner's own (sufficient) one-step test of a slot-mean
+    velocity. Executed steps pass it, apart from a small share of end-game states where the
+    fixed-m braking rule admits no step at all (those trajectories still keep C4-C7 and end
+    at home: see the test above)."""
+    from planner import PlannerConfig
+    from planner.reach import step_ok
+
+    cfg = PlannerConfig.from_params(params)
+    home = np.asarray(params.flight.home_m)
+    env = BatchedUavVlcEnv(params, 40, action_mode="structured", dtype=torch.float64, seed=5)
+    env.reset()
+    g = torch.Generator().manual_seed(5)
+    fails, late = 0, 0
+    for _ in range(params.flight.n_slots):
+        a = torch.rand(40, env.act_dim, generator=g, dtype=torch.float64) * 2 - 1
+        q0, v0, left = env.pos.numpy().copy(), env.vel.numpy().copy(), params.flight.n_slots - env.slot
+        _, _, _, info = env.step(a)
+        w = info["vel_m_s"].numpy()
+        for i in range(40):
+            if not step_ok(q0[i], v0[i], w[i], home, left, cfg, tol=2 * REACH_TOL_M):
+                fails += 1
+                late += left <= 12
+    total = 40 * params.flight.n_slots
+    assert fails <= 0.05 * total, fails
+    assert late >= 0.8 * fails  # the misses are end-game states

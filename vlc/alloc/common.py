@@ -10,7 +10,7 @@ All tensors are float32 on the CPU unless stated.
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import torch
 from torch import nn
@@ -132,17 +132,17 @@ class ReplayBuffer:
         idx = torch.randint(0, self.size, (batch_size,), generator=generator)
         return Batch(self.obs[idx], self.act[idx], self.rew[idx], self.next_obs[idx], self.done[idx])
 
-    def state_dict(self) -> dict[str, object]:
+    def state_dict(self) -> dict[str, Any]:
         return {"obs": self.obs[: self.size].clone(), "act": self.act[: self.size].clone(),
                 "rew": self.rew[: self.size].clone(), "next_obs": self.next_obs[: self.size].clone(),
                 "done": self.done[: self.size].clone(), "pos": self.pos}
 
-    def load_state_dict(self, d: dict[str, object]) -> None:
-        n = int(d["obs"].shape[0])  # type: ignore[attr-defined]
+    def load_state_dict(self, d: dict[str, Any]) -> None:
+        n = int(d["obs"].shape[0])
         for name in ("obs", "act", "rew", "next_obs", "done"):
             getattr(self, name)[:n] = d[name]
         self.size = n
-        self.pos = int(d["pos"]) % self.capacity  # type: ignore[arg-type]
+        self.pos = int(d["pos"]) % self.capacity
 
 
 class TaskReplayBuffer:

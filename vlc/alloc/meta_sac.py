@@ -78,7 +78,7 @@ def _sgd_step(p: dict[str, torch.Tensor], g: dict[str, torch.Tensor], cfg: MetaS
     critics' regression loss is large early on, where an unclipped SGD step wrecks them)."""
     if cfg.first_order:
         g = {k: v.detach() for k, v in g.items()}
-    norm = torch.sqrt(sum((v * v).sum() for v in g.values()))
+    norm = torch.sqrt(torch.stack([(v * v).sum() for v in g.values()]).sum())
     scale = torch.clamp(cfg.inner_clip / (norm + 1e-12), max=1.0)
     return {k: p[k] - cfg.inner_lr * scale * g[k] for k in p}
 
@@ -96,7 +96,7 @@ def meta_update(agent: SACAgent, sup: Batch, qry: Batch, cfg: MetaSACConfig) -> 
         y_qry = agent.critic_targets(flat(qry)).reshape(t, -1)
 
     # ---- critics
-    pc = dict(critic.named_parameters())
+    pc: dict[str, torch.Tensor] = dict(critic.named_parameters())
 
     def critic_loss(p: dict[str, torch.Tensor], obs: torch.Tensor, act: torch.Tensor,
                     y: torch.Tensor) -> torch.Tensor:
@@ -114,7 +114,7 @@ def meta_update(agent: SACAgent, sup: Batch, qry: Batch, cfg: MetaSACConfig) -> 
     agent.critic_opt.step()
 
     # ---- actor (critics held fixed: global ones inside, the task's adapted ones outside)
-    pa = dict(actor.named_parameters())
+    pa: dict[str, torch.Tensor] = dict(actor.named_parameters())
     pc_fixed = {k: v.detach() for k, v in pc.items()}
     adapted_c_fixed = {k: v.detach() for k, v in adapted_c.items()}
     eps_s = torch.randn(t, bs, actor.n_act)
@@ -173,7 +173,7 @@ class MetaSACTrainer:
     def _start_episode(self) -> None:
         rep = [self.tasks[i] for i in self.task_of_env.tolist()]
         self.obs = self.env.reset(rep)
-        self._ep = {"ret": torch.zeros(self.env.n_envs), "feas": 0.0, "p": 0.0, "ee": 0.0, "n": 0}
+        self._ep: dict[str, Any] = {"ret": torch.zeros(self.env.n_envs), "feas": 0.0, "p": 0.0, "ee": 0.0, "n": 0}
 
     def iteration(self) -> dict[str, float]:
         if self.env_steps < self.cfg.learning_starts:

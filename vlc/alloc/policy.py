@@ -258,7 +258,7 @@ def agent_from_policy(pol: PolicyAllocator, cfg: Any = None) -> Any:
     if pol.critic_state is None:
         raise PolicyError(f"{pol.meta.get('path', 'policy')}: no critics stored; cannot adapt it")
     cfg = cfg or SACConfig(hidden=pol.hidden, action_mode=pol.action_mode)  # type: ignore[arg-type]
-    agent = SACAgent(pol.actor.trunk[0].in_features, pol.actor.n_act, cfg)
+    agent = SACAgent(int(pol.actor.trunk[0].in_features), pol.actor.n_act, cfg)  # type: ignore[arg-type]
     agent.actor.load_state_dict(pol.actor.state_dict())
     agent.critic.load_state_dict(pol.critic_state)
     agent.critic_target.load_state_dict(pol.critic_state)

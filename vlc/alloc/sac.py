@@ -181,7 +181,7 @@ class SACTrainer:
 
     def _start_episode(self) -> None:
         self.obs = self.env.reset()
-        self._ep = {"ret": torch.zeros(self.cfg.n_envs), "feas": 0.0, "p": 0.0, "ee": 0.0, "n": 0}
+        self._ep: dict[str, Any] = {"ret": torch.zeros(self.cfg.n_envs), "feas": 0.0, "p": 0.0, "ee": 0.0, "n": 0}
 
     def _explore(self, obs: torch.Tensor) -> torch.Tensor:
         if self.env_steps < self.cfg.learning_starts:

@@ -66,9 +66,9 @@ def _configs(args: argparse.Namespace) -> tuple[Any, int, int, int]:
     from vlc.alloc.meta_sac import MetaSACConfig
     from vlc.alloc.sac import SACConfig
 
-    mode = args.action_mode or "structured"
+    mode: Any = args.action_mode or "structured"
     if args.preset == "smoke":
-        common = {"hidden": (64, 64), "batch_size": 128, "learning_starts": 512, "action_mode": mode,
+        common: dict[str, Any] = {"hidden": (64, 64), "batch_size": 128, "learning_starts": 512, "action_mode": mode,
                   "buffer_size": 50_000}
         cfg: Any = (SACConfig(n_envs=32, updates_per_step=1, **common) if args.algo == "sac" else
                     MetaSACConfig(n_tasks=8, envs_per_task=4, meta_batch=4, support_size=64, query_size=64,
@@ -113,14 +113,18 @@ def run(args: argparse.Namespace) -> int:
 
     torch.set_num_threads(max(1, int(args.threads)))
     tune_allocator_for_batches()
-    params = profile(args.profile)
-    if args.leds is not None:
-        params = params.with_(led={"n_leds": args.leds})
-    if args.users is not None:
-        params = params.with_(comm={"n_users": args.users})
-    cfg, steps, eval_every, n_eval = _configs(args)
-    if steps < 1:
-        raise ValueError(f"--steps must be >= 1, got {steps}")
+    try:
+        params = profile(args.profile)
+        if args.leds is not None:
+            params = params.with_(led={"n_leds": args.leds})
+        if args.users is not None:
+            params = params.with_(comm={"n_users": args.users})
+        cfg, steps, eval_every, n_eval = _configs(args)
+        if steps < 1 or eval_every < 1 or n_eval < 1:
+            raise ValueError(f"--steps, --eval-every and --eval-tasks must be >= 1, got {steps}, {eval_every}, {n_eval}")
+    except ValueError as exc:
+        print(f"uav-vlc train: {exc}", file=sys.stderr)
+        return 2
     out: Path = args.out or model_path(args.algo, params)
     name = out.stem
     ckpt = args.checkpoint or Path("runs") / name / "checkpoint.pt"
