@@ -67,7 +67,8 @@ def curves(args: argparse.Namespace) -> None:
     fig, axes = plt.subplots(2, len(args.leds), figsize=(4.2 * len(args.leds), 6.5), squeeze=False)
     lines = ["# Learning curves (held-out tasks)", "", f"Command: `python benchmarks/bench_train.py curves`; {_now()}.", "",
              "Rows: the snapshot kept in each policy file (best validation return; star in the figure), "
-             "evaluated on the held-out tasks; greedy on the same tasks.", "",
+             "re-evaluated when this file was written on the 32 held-out tasks with the current env; "
+             "greedy on the same tasks.", "",
              "| N | allocator | slot-steps | episodes | wall [s] | return | feasible | power [W] | EE [bit/J/Hz] |",
              "|---:|---|---:|---:|---:|---:|---:|---:|---:|"]
     for j, n in enumerate(args.leds):
@@ -81,8 +82,14 @@ def curves(args: argparse.Namespace) -> None:
             ep = [r["episodes"] for r in c]
             axes[0, j].plot(ep, [r["power_w"] for r in c], color=color, label=algo)
             axes[1, j].plot(ep, [100 * r["feasible"] for r in c], color=color, label=algo)
-            r = blob["info"].get("eval") or c[-1]  # the snapshot in the policy file
+            r = dict(blob["info"].get("eval") or c[-1])  # the snapshot in the policy file
             axes[1, j].plot([r["episodes"]], [100 * r["feasible"]], marker="*", color=color, ms=10)
+            # re-evaluated now with the current env on the same held-out tasks (the curve itself
+            # was measured during training)
+            pol = load_policy(model_path(algo, params), params)
+            ev = evaluate_on_tasks(pol.actor, params, heldout_tasks(params, 32), pol.action_mode,
+                                   seed=20_261_213)
+            r.update({k: float(v.mean()) for k, v in ev.items()})
             lines.append(f"| {n} | {algo} | {r['env_steps']} | {r['episodes']} | {r['wall_s']:.0f} | "
                          f"{r['return']:.2f} | {r['feasible']:.3f} | {r['power_w']:.1f} | {r['ee']:.4f} |")
         tasks = heldout_tasks(params, args.eval_tasks)
@@ -238,12 +245,14 @@ def sb3(args: argparse.Namespace) -> None:
     goal = args.goal
     hist: dict[str, list[tuple[float, int, float]]] = {"ours": [], "sb3": []}
 
-    # ours
+    # ours (or its earlier run, --reuse-ours, to give SB3 a longer budget)
     tr = SACTrainer(params, SACConfig(action_mode=mode), seed=0)
     t0 = time.perf_counter()
     spent_eval = 0.0
     next_eval = 0
-    while time.perf_counter() - t0 - spent_eval < args.budget:
+    if args.reuse_ours:
+        hist["ours"] = [tuple(x) for x in json.loads(Path("docs/bench_train_sb3.json").read_text())["ours"]]  # type: ignore[misc]
+    while not args.reuse_ours and time.perf_counter() - t0 - spent_eval < args.budget:
         if tr.env_steps >= next_eval:
             te = time.perf_counter()
             r = float(evaluate_on_tasks(tr.agent.actor, params, tasks, mode, seed=1)["return"].mean())
@@ -273,7 +282,7 @@ def sb3(args: argparse.Namespace) -> None:
                 hist["sb3"].append((el, self.num_timesteps, r))
                 print(f"sb3 {hist['sb3'][-1]}", flush=True)
                 self.next += args.sb3_eval_every
-            return el < args.budget
+            return el < (args.sb3_budget or args.budget)
 
     model.learn(total_timesteps=10**8, callback=Eval())
 
@@ -281,12 +290,14 @@ def sb3(args: argparse.Namespace) -> None:
         return next((t for t, _, r in h if r >= goal), math.inf)
 
     t_ours, t_sb3 = first(hist["ours"]), first(hist["sb3"])
+    sb3_budget = args.sb3_budget or args.budget
     best_sb3 = max(r for _, _, r in hist["sb3"])
     sb3_rate = hist["sb3"][-1][1] / max(hist["sb3"][-1][0], 1e-9)
     ours_rate = hist["ours"][-1][1] / max(hist["ours"][-1][0], 1e-9)
     ratio = (t_sb3 / t_ours) if math.isfinite(t_sb3) else math.inf
     lines = ["# Training wall time: this SAC vs Stable-Baselines3 SAC", "",
-             f"Command: `python benchmarks/bench_train.py sb3 --n {args.n} --budget {args.budget} --goal {goal}`; "
+             f"Command: `python benchmarks/bench_train.py sb3 --n {args.n} --budget {args.budget} --goal {goal}"
+             f"{' --sb3-budget ' + str(args.sb3_budget) if args.sb3_budget else ''}{' --reuse-ours' if args.reuse_ours else ''}`; "
              f"{_now()}; {STAMP}; both runs one after the other, one torch thread, the same env and tasks.", "",
              f"N = {args.n}, K = {params.comm.n_users}, action mode {mode}, networks 64x64. Goal: mean held-out "
              f"return >= {goal} ({args.eval_tasks} tasks, deterministic policy). Evaluation time is excluded.", "",
@@ -294,8 +305,9 @@ def sb3(args: argparse.Namespace) -> None:
              f"| ours (batched torch env, {tr.cfg.n_envs} missions/step) | {ours_rate:.0f} | "
              f"{t_ours:.0f} | {max(r for _, _, r in hist['ours']):.2f} |",
              f"| Stable-Baselines3 SAC (Gymnasium env) | {sb3_rate:.0f} | "
-             f"{'not reached in ' + str(args.budget) + ' s' if not math.isfinite(t_sb3) else f'{t_sb3:.0f}'} | {best_sb3:.2f} |",
-             "", f"Ratio (SB3 time / ours): {'> ' + format(args.budget / t_ours, '.1f') if not math.isfinite(t_sb3) else format(ratio, '.1f')}."]
+             f"{'not reached in ' + str(sb3_budget) + ' s' if not math.isfinite(t_sb3) else f'{t_sb3:.0f}'} | {best_sb3:.2f} |",
+             "", f"Ratio (SB3 time / ours): {'> ' + format(sb3_budget / t_ours, '.1f') if not math.isfinite(t_sb3) else format(ratio, '.1f')}.",
+             "", "With --reuse-ours the first row is the earlier run of ours recorded in docs/bench_train_sb3.json."]
     Path("docs/bench_train_sb3.md").write_text("\n".join(lines) + "\n")
     Path("docs/bench_train_sb3.json").write_text(json.dumps(hist))
     print("\n".join(lines))
@@ -433,6 +445,8 @@ def main() -> None:
     ap.add_argument("--budget", type=float, default=300.0, help="sb3: seconds per trainer")
     ap.add_argument("--goal", type=float, default=-70.0, help="sb3: held-out return goal")
     ap.add_argument("--sb3-eval-every", type=int, default=2000)
+    ap.add_argument("--sb3-budget", type=float, default=None, help="sb3: seconds for SB3 (default --budget)")
+    ap.add_argument("--reuse-ours", action="store_true", help="sb3: take our run from docs/bench_train_sb3.json")
     ap.add_argument("--action-mode", default="structured")
     args = ap.parse_args()
     torch.set_num_threads(1)

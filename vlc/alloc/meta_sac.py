@@ -20,9 +20,9 @@ the tasks), the learn2learn ``clone()/adapt()`` seam in functional form: one ``f
 flag chooses between second-order MAML (the outer gradient flows through the inner
 gradient step: Hessian-vector products) and first-order MAML (the inner gradient is
 detached, so the outer gradient is the query gradient at the adapted parameters).
-Default: first order -- measured in ``docs/allocators.md``: it costs about half the time
-per meta-update and adapted as well here; ReLU networks have a piecewise-zero Hessian in
-their activations, which limits what the second-order term adds.
+Default: first order. Measured (docs/bench_train_order.md): a second-order meta-update
+costs 1.4x a first-order one here, and the few-minute training budgets are short of
+meta-updates; ReLU networks also make the Hessian term sparse.
 
 Meta-adaptation (:func:`adapt`): start from the meta-trained parameters and run SAC
 updates on the new task's own buffer ``D_ada``, filled by flying that task.
