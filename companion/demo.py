@@ -213,10 +213,17 @@ def run(args: argparse.Namespace) -> int:
         return 1
     if not args.quiet:
         fs = s.get("failsafes") or {}
+        def fmt(key: str, spec: str) -> str:
+            v = s.get(key)
+            return "n/a" if v is None else format(v, spec)
+
         print(f"mission complete: {s.get('mission_complete')}  slots {s.get('slots')}  "
-              f"home error {s.get('home_error_m') if s.get('home_error_m') is None else round(s['home_error_m'], 2)} m  "
-              f"feasible {s.get('feasible_slot_fraction')}  mean sum rate {s.get('mean_sum_rate_bit_s_hz')}  "
-              f"mean power {s.get('mean_power_w')} W  failsafes {fs or 'none'}  wall {s.get('wall_time_s')} s")
+              f"home error {fmt('home_error_m', '.2f')} m  "
+              f"feasible {fmt('feasible_slot_fraction', '.0%')}  "
+              f"mean sum rate {fmt('mean_sum_rate_bit_s_hz', '.2f')} bit/s/Hz  "
+              f"mean power {fmt('mean_power_w', '.1f')} W  "
+              f"EE {fmt('energy_efficiency_bit_j_hz', '.4f')} bit/J/Hz  "
+              f"failsafes {fs or 'none'}  wall {fmt('wall_time_s', '.1f')} s  -> {args.out}")
         if s.get("abort_reason"):
             print(f"aborted: {s['abort_reason']}")
     return code
