@@ -25,6 +25,7 @@ import logging
 import os
 import re
 import termios
+from abc import ABC, abstractmethod
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -106,7 +107,7 @@ def _baud(text: str, url: str) -> int:
     return b
 
 
-class Transport:
+class Transport(ABC):
     """A byte pipe. ``on_data(bytes)`` is called for every chunk received."""
 
     def __init__(self, endpoint: Endpoint, on_data: Callable[[bytes], None]) -> None:
@@ -116,14 +117,17 @@ class Transport:
         self.bytes_out = 0
         self.write_errors = 0
 
+    @abstractmethod
     async def open(self) -> None:
-        raise NotImplementedError
+        """Implemented by each transport."""
 
+    @abstractmethod
     def write(self, data: bytes) -> None:
-        raise NotImplementedError
+        """Implemented by each transport."""
 
+    @abstractmethod
     def close(self) -> None:
-        raise NotImplementedError
+        """Implemented by each transport."""
 
     @property
     def connected(self) -> bool:

@@ -20,6 +20,7 @@ import os
 import socket
 import termios
 import tty
+from abc import ABC, abstractmethod
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -85,7 +86,7 @@ def parse_url(url: str) -> LinkUrl:
     raise LinkError(f"bad link URL {url!r}: unknown scheme {scheme!r} (udpout, udpin, tcpin, serial, pty)")
 
 
-class Link:
+class Link(ABC):
     """Base class: one transport with zero or more peers."""
 
     def __init__(self, spec: LinkUrl, on_bytes: OnBytes) -> None:
@@ -96,14 +97,17 @@ class Link:
         self.rx_bytes = 0
         self.tx_dropped = 0
 
-    async def open(self) -> None:  # pragma: no cover - overridden
-        raise NotImplementedError
+    @abstractmethod
+    async def open(self) -> None:
+        """Implemented by each transport."""
 
-    def send(self, data: bytes) -> None:  # pragma: no cover - overridden
-        raise NotImplementedError
+    @abstractmethod
+    def send(self, data: bytes) -> None:
+        """Implemented by each transport."""
 
-    async def close(self) -> None:  # pragma: no cover - overridden
-        raise NotImplementedError
+    @abstractmethod
+    async def close(self) -> None:
+        """Implemented by each transport."""
 
     def _deliver(self, data: bytes, peer: Any) -> None:
         self.rx_bytes += len(data)
