@@ -94,6 +94,9 @@ def _pct(a: list[float], q: float) -> float:
     return float(np.percentile(a, q)) if a else float("nan")
 
 
+# A pause of our setpoint stream longer than this [mission s] can trip PX4's offboard loss.
+_OFFBOARD_GAP_S = 0.5
+
 class Companion:
     """One flight. ``await Companion(...).run()`` -> :class:`FlightResult`.
 
@@ -325,10 +328,35 @@ class Companion:
             ground = st.pos_m.copy()
             self.stream.start(HoldTarget(ground))
             await clock.sleep(cfg.mission.prestream_s)
-            await self._enter_our_mode()
-            await self._arm_until_ready(deadline)
-            climb = RampTarget(ground, [ground[0], ground[1], alt_m], 3.0, clock.now())
-            self.stream.target = climb
+            while True:
+                await self._enter_our_mode()
+                await self._arm_until_ready(deadline)
+                climb = RampTarget(ground, [ground[0], ground[1], alt_m], 3.0, clock.now())
+                self.stream.target = climb
+                self.stream.max_gap_s = 0.0
+                # PX4 leaves OFFBOARD (COM_OBL_RC_ACT) when our setpoints pause for
+                # COM_OF_LOSS_T (one stall of this process is enough), and later disarms on
+                # the ground (COM_DISARM_PRFLT). Still on the ground, it is our take-off:
+                # hold there again and start it over rather than wait out the timeout.
+                await wait_for_condition(
+                    st, clock, lambda: st.pos_m[2] > alt_m - 0.5 or not (st.in_our_mode and st.armed),
+                    max(1.0, deadline - clock.now()), f"take-off to {alt_m:g} m")
+                if st.pos_m[2] > alt_m - 0.5:
+                    break
+                on_ground = st.landed_state == mavlink2.MAV_LANDED_STATE_ON_GROUND or (
+                    st.landed_state == mavlink2.MAV_LANDED_STATE_UNDEFINED and st.pos_m[2] - ground[2] < 0.3)
+                # Only when our own stream paused long enough to trip the offboard-loss timer
+                # (PX4 enters OFFBOARD only with no gap > 0.5 s): a mode change without such
+                # a pause is the pilot's, and we never fight the pilot.
+                we_stalled = self.stream.max_gap_s > _OFFBOARD_GAP_S
+                if not on_ground or not we_stalled or clock.now() > deadline:
+                    break  # not ours to restart: the wait below times out as before
+                self._event("takeoff_restarted", mode=st.mode_name, armed=st.armed)
+                log.warning("take-off interrupted on the ground (mode %s, armed %s); starting over",
+                            st.mode_name, st.armed)
+                ground = st.pos_m.copy()
+                self.stream.start(HoldTarget(ground))
+                await clock.sleep(1.0)  # PX4 wants > 2 Hz for 1 s before OFFBOARD
         else:
             self._expect_mode_change = True
             try:

@@ -131,6 +131,10 @@ class SetpointStream:
         self.running = False
         self.intervals_wall_s: deque[float] = deque(maxlen=100_000)
         self._last_send_wall: float | None = None
+        self._last_send_t: float | None = None
+        # Longest pause between two setpoints [mission s] since it was last reset to 0: tells
+        # whether an autopilot's offboard-loss action was caused by this process stalling.
+        self.max_gap_s = 0.0
         self.sent = 0
         self.last_setpoint: tuple[np.ndarray, np.ndarray] | None = None
         self._pending: tuple[float, Target] | None = None
@@ -163,11 +167,13 @@ class SetpointStream:
             self.target = target
         if not self.running:
             self._last_send_wall = None
+            self._last_send_t = None
         self.running = True
 
     def pause(self) -> None:
         self.running = False
         self._last_send_wall = None
+        self._last_send_t = None
 
     def send_now(self) -> None:
         """Send one setpoint for the current target at the current mission time."""
@@ -181,6 +187,9 @@ class SetpointStream:
         self.autopilot.send_setpoint(pos, vel, acc_fn(t) if acc_fn is not None else None)
         self.last_setpoint = (pos, vel)
         self.sent += 1
+        if self._last_send_t is not None:
+            self.max_gap_s = max(self.max_gap_s, t - self._last_send_t)
+        self._last_send_t = t
         now = time.perf_counter()
         if self._last_send_wall is not None:
             self.intervals_wall_s.append(now - self._last_send_wall)
