@@ -36,6 +36,18 @@ def _plt():  # type: ignore[no-untyped-def]
     return plt
 
 
+
+def _save(plt, fig, path: str | Path, note: str) -> Path:  # type: ignore[no-untyped-def]
+    """Add the footnote, lay out, write the PNG (creating its folder) and close the figure."""
+    if note:
+        fig.text(0.01, 0.005, note, fontsize=6, color="dimgray", ha="left", va="bottom")
+    fig.tight_layout(rect=(0, 0.03 if note else 0, 1, 1))
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(p)
+    plt.close(fig)
+    return p
+
 def plot_series(series: Sequence[Series], *, xlabel: str, ylabel: str, title: str, path: str | Path,
                 note: str = "", logy: bool = False, hlines: Sequence[tuple[str, float, float, float]] = ()
                 ) -> Path:
@@ -66,14 +78,7 @@ def plot_series(series: Sequence[Series], *, xlabel: str, ylabel: str, title: st
     ax.grid(True, alpha=0.3)
     if ax.get_legend_handles_labels()[0]:
         ax.legend(fontsize=7, ncol=2)
-    if note:
-        fig.text(0.01, 0.005, note, fontsize=6, color="dimgray", ha="left", va="bottom")
-    fig.tight_layout(rect=(0, 0.03 if note else 0, 1, 1))
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(p)
-    plt.close(fig)
-    return p
+    return _save(plt, fig, path, note)
 
 
 def plot_convergence(curves: dict[str, list[dict[str, float]]], *, greedy: tuple[float, float, float] | None,
@@ -106,14 +111,7 @@ def plot_convergence(curves: dict[str, list[dict[str, float]]], *, greedy: tuple
         a.grid(True, alpha=0.3)
     if ax.get_legend_handles_labels()[0]:
         ax.legend(fontsize=7)
-    if note:
-        fig.text(0.01, 0.005, note, fontsize=6, color="dimgray", ha="left", va="bottom")
-    fig.tight_layout(rect=(0, 0.03 if note else 0, 1, 1))
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(p)
-    plt.close(fig)
-    return p
+    return _save(plt, fig, path, note)
 
 
 def plot_table_bars(rows: dict[str, dict[int, tuple[float, float, float]]], paper: dict[str, Sequence[float]],
@@ -144,11 +142,4 @@ def plot_table_bars(rows: dict[str, dict[int, tuple[float, float, float]]], pape
     ax.set_yscale("symlog", linthresh=1e-3)
     ax.grid(True, axis="y", alpha=0.3)
     ax.legend(fontsize=7)
-    if note:
-        fig.text(0.01, 0.005, note, fontsize=6, color="dimgray", ha="left", va="bottom")
-    fig.tight_layout(rect=(0, 0.03 if note else 0, 1, 1))
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(p)
-    plt.close(fig)
-    return p
+    return _save(plt, fig, path, note)

@@ -506,6 +506,20 @@ def _condense(notes: Sequence[str]) -> list[str]:
     return [k if not v else f"{k} for " + "; ".join(sorted(set(v))) for k, v in groups.items()]
 
 
+
+def _table1_beside_paper(table1: dict[str, Any], leds: Sequence[int], key: str) -> list[str]:
+    """Rows of Table I: our ``key`` per policy and N beside the paper's printed value."""
+    out = []
+    for pol, row in table1.items():
+        paper = PAPER_TABLE1.get(pol)
+        cells = []
+        for n in leds:
+            cell = row.get(str(n))
+            pv = paper[(1, 10, 20).index(n)] if paper and n in (1, 10, 20) else None
+            cells += [_fmt(cell[key]) if cell else "n/a", f"{pv:g}" if pv is not None else "-"]
+        out.append(f"| {pol} | " + " | ".join(cells) + " |")
+    return out
+
 def render_markdown(report: dict[str, Any]) -> str:
     """results.md: every number of ours beside the paper's."""
     pre = report["preset"]
@@ -548,26 +562,12 @@ def render_markdown(report: dict[str, Any]) -> str:
         lines += ["### Table I: average EE", "",
                   "| scheme | " + " | ".join(f"N={n} ours EE | N={n} paper" for n in leds) + " |",
                   "|---|" + "---|---|" * len(leds)]
-        for pol, row in d["table1"].items():
-            paper = PAPER_TABLE1.get(pol)
-            cells = []
-            for n in leds:
-                cell = row.get(str(n))
-                pv = paper[(1, 10, 20).index(n)] if paper and n in (1, 10, 20) else None
-                cells += [_fmt(cell["ee"]) if cell else "n/a", f"{pv:g}" if pv is not None else "-"]
-            lines.append(f"| {pol} | " + " | ".join(cells) + " |")
+        lines += _table1_beside_paper(d["table1"], leds, "ee")
         lines += ["", "The same runs with EE_tx = sum rate / (P_led + P_cir) (propulsion excluded), beside the "
                   "paper's Table I:", "",
                   "| scheme | " + " | ".join(f"N={n} ours EE_tx | N={n} paper" for n in leds) + " |",
                   "|---|" + "---|---|" * len(leds)]
-        for pol, row in d["table1"].items():
-            paper = PAPER_TABLE1.get(pol)
-            cells = []
-            for n in leds:
-                cell = row.get(str(n))
-                pv = paper[(1, 10, 20).index(n)] if paper and n in (1, 10, 20) else None
-                cells += [_fmt(cell["ee_tx"]) if cell else "n/a", f"{pv:g}" if pv is not None else "-"]
-            lines.append(f"| {pol} | " + " | ".join(cells) + " |")
+        lines += _table1_beside_paper(d["table1"], leds, "ee_tx")
         lines += ["", "Same runs, other metrics (mean [95 % CI]):", "",
                   "| scheme | N | sum rate [bit/s/Hz] | P_tot [W] | P_led+P_cir [W] | EE_tx [bit/J/Hz] | "
                   "feasible slots | users at R_min | decide() median ms |",
