@@ -96,6 +96,8 @@ def _pct(a: list[float], q: float) -> float:
 
 # A pause of our setpoint stream longer than this [mission s] can trip PX4's offboard loss.
 _OFFBOARD_GAP_S = 0.5
+# How often a temporarily rejected mode change is asked again (1 s of streaming apart).
+_MODE_RETRIES = 3
 
 class Companion:
     """One flight. ``await Companion(...).run()`` -> :class:`FlightResult`.
@@ -311,7 +313,18 @@ class Companion:
         assert st is not None and st.flavor is not None
         self._expect_mode_change = True
         try:
-            await self.ap.set_mode(st.flavor.offboard_mode)
+            # PX4 answers TEMPORARILY_REJECTED while it does not yet count our setpoint stream
+            # as established (> 2 Hz for the last second, no long gap): keep streaming and ask
+            # again, a few times, before giving up.
+            for attempt in range(_MODE_RETRIES + 1):
+                try:
+                    await self.ap.set_mode(st.flavor.offboard_mode)
+                    break
+                except CommandError as exc:
+                    if exc.result != "TEMPORARILY_REJECTED" or attempt == _MODE_RETRIES:
+                        raise
+                    log.info("mode change temporarily rejected; streaming 1 s more, then again")
+                    await self.clock.sleep(1.0)
             await wait_for_condition(st, self.clock, lambda: st.in_our_mode, 5.0,
                                      f"mode {st.flavor.mode_name(st.flavor.offboard_mode)}")
         finally:
