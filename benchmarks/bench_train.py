@@ -573,6 +573,8 @@ def models_readme(args: argparse.Namespace) -> None:
         best = max(runs, key=lambda r: (r[2].get("eval") or {}).get("val_return", -math.inf))
         shutil.copyfile(best[1].with_suffix(".pt"), MODELS_DIR / f"{base}.pt")
         shutil.copyfile(best[1], MODELS_DIR / f"{base}.json")
+        if best[1].with_suffix(".npz").is_file():  # the twin records the .pt's digest: same bytes, still current
+            shutil.copyfile(best[1].with_suffix(".npz"), MODELS_DIR / f"{base}.npz")
         for seed, f, info in sorted(runs):
             ev = info.get("eval") or {}
             sel = f"{ev.get('env_steps', 0)}"
@@ -594,7 +596,7 @@ def models_readme(args: argparse.Namespace) -> None:
         "on the held-out tasks (evaluated during training) and the record below.", "",
         "Reproduce a file by running its command from the repository root (one torch thread, under",
         "`nice -n 5`, two runs at a time). Every run stops at its `--time-limit` of wall time (warm",
-        "start included; 240 s, 180 s at N = 1); the recorded slot-steps say where it stopped. The",
+        "start included; the value is in each command); the recorded slot-steps say where it stopped. The",
         "slot-step and update counts of runs with the same command differ: the budget is wall time,",
         "not work. Wall times add",
         f"up to {total / 60:.0f} minutes for all the files here ({total / 120:.0f} minutes with two at a time).", "",
@@ -605,8 +607,9 @@ def models_readme(args: argparse.Namespace) -> None:
         "draws (`vlc.alloc.train.heldout_tasks`), one mission each, slot means. The policy file is the",
         "snapshot with the best return on separate validation tasks (`vlc.alloc.train.validation_tasks`),",
         "the warm-start clone (slot-step 0) included; 'selected at' is the slot-step of that snapshot.",
-        "Action mode `structured`, 128x128 networks, warm start from the orbit demonstrator (behaviour",
-        "cloning with two DAgger rounds), first-order Meta-SAC (docs/allocators.md).", "",
+        "Action mode `structured`, 128x128 networks, warm start (behaviour cloning with two DAgger rounds)",
+        "from the orbit demonstrator, or from greedy where the command says `--warm-start greedy`,",
+        "first-order Meta-SAC (docs/allocators.md).", "",
         "Regenerate this file (and the default copies) with `python benchmarks/bench_train.py models`.",
     ]
     (MODELS_DIR / "README.md").write_text("\n".join(text) + "\n")

@@ -159,3 +159,44 @@ def test_allocators_satisfy_the_protocol_and_reject_bad_params():
     assert isinstance(RandomAllocator(p, 0), Allocator)
     with pytest.raises(ValueError, match="SystemParams"):
         GreedyAllocator({"n_leds": 10})  # type: ignore[arg-type]
+
+
+def test_orbit_circles_the_users_at_its_radius_and_speed():
+    """The orbit demonstrator in the MDP (one-slot actuation delay, the planner's limits):
+    mid-mission it flies its circle, so the propulsion power is that of its speed.
+
+    Expected values by hand: the chord of a 10 m circle flown at 5 m/s in 1 s slots is
+    2 r sin(v tau / 2r) = 4.95 m/s, so the slot-mean speed lies in [4.5, 5] m/s and Zeng's
+    P(V) (tests/vlc/test_power.py) between P(5) = 143.6 W and P(4.5) = 147.0 W; the
+    altitude is greedy's hover altitude plus the 6 m climb.
+    """
+    import torch
+
+    from vlc.alloc.baselines import OrbitAllocator
+    from vlc.env import BatchedUavVlcEnv, sample_task
+    from vlc.power import propulsion_power_w
+
+    p = profile("physical").with_(task={"user_speed_max_m_s": 0.0})
+    orbit = OrbitAllocator(p)
+    task = sample_task(np.random.default_rng(11), p)
+    env = BatchedUavVlcEnv(p, 1, dtype=torch.float64, seed=0)
+    env.reset([task], seed=0)
+    radii, speeds, alts, p_prop = [], [], [], []
+    for slot in range(p.flight.n_slots):
+        obs = env.observation(0)
+        a = orbit.decide(obs)
+        centre = hover_point(obs.user_pos_m, p)
+        _, _, _, info = env.step_decoded(torch.as_tensor(a.precoder_a[None], dtype=torch.float64),
+                                         torch.as_tensor(a.led_mask[None], dtype=torch.float64),
+                                         torch.as_tensor(a.velocity_wish_m_s[None], dtype=torch.float64),
+                                         i_dc_a=float(a.i_dc_a))
+        if 20 <= slot < 40:
+            radii.append(float(np.linalg.norm(obs.uav_pos_m[:2] - centre[:2])))
+            speeds.append(float(np.linalg.norm(obs.uav_vel_m_s[:2])))
+            alts.append(float(obs.uav_pos_m[2] - centre[2]))
+            p_prop.append(float(info["metrics"].p_prop_w[0]))
+    assert np.all(np.abs(np.array(radii) - 10.0) < 1.5), radii
+    assert np.all(np.abs(np.array(speeds) - 5.0) < 0.6), speeds
+    assert np.all(np.abs(np.array(alts) - 6.0) < 0.5), alts
+    lo, hi = float(propulsion_power_w(5.0, p.rotor)), float(propulsion_power_w(4.5, p.rotor))
+    assert lo - 0.5 <= np.mean(p_prop) <= hi + 0.5, (np.mean(p_prop), lo, hi)

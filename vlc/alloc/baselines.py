@@ -236,16 +236,18 @@ class OrbitAllocator:
     the look-ahead leads the turn for the planner's acceleration limit
     (FlightParams.plan_accel_fraction). Far from the circle it flies to a point on it like
     greedy; home when the slots left require it. Centripetal acceleration v^2 / r =
-    2.5 m/s^2 at the defaults, about the planner's 0.4 a_max = 2.4 m/s^2. Defaults from a
-    sweep (radius 4.5-6.5 m, speed 3-4 m/s, climb 1-2 m, gain 0.5-1, look-ahead 0-1 slot) on
-    the validation tasks (vlc.alloc.train.validation_tasks, N = 10): feasible within 0.001
-    of the best setting (0.917 against 0.918, greedy 0.917) at 10 W less P_tot than greedy.
+    2.5 m/s^2 at the defaults, about the planner's 0.4 a_max = 2.4 m/s^2. Defaults from
+    benchmarks/orbit_sweep.py (docs/orbit_sweep.md: radius 6.5-14 m, speed 4-6 m/s, climb
+    2-8 m, validation tasks, N = 10 and 20): 10 m at 5 m/s, 6 m higher than greedy's hover
+    point, is feasible within 0.003 of greedy at N = 10 and above it at N = 20 with 8.0 % and
+    7.6 % less P_tot; a 4 m climb saves 0.2 points more at 0.002 less feasibility, and the
+    wider or faster circles lose 0.015 or more of the feasible slots at N = 10.
     """
 
     name = "orbit"
 
-    def __init__(self, params: SystemParams, *, orbit_radius_m: float = 6.5, orbit_speed_m_s: float = 4.0,
-                 orbit_climb_m: float = 2.0, radial_gain: float = 1.0, lookahead_slots: float = 1.0) -> None:
+    def __init__(self, params: SystemParams, *, orbit_radius_m: float = 10.0, orbit_speed_m_s: float = 5.0,
+                 orbit_climb_m: float = 6.0, radial_gain: float = 1.0, lookahead_slots: float = 1.0) -> None:
         if not isinstance(params, SystemParams):
             raise ValueError(f"OrbitAllocator needs SystemParams, got {type(params).__name__}")
         for name, v in (("orbit_radius_m", orbit_radius_m), ("orbit_speed_m_s", orbit_speed_m_s)):

@@ -55,7 +55,10 @@ class Preset:
                                                        "led_swaps": False}},
         "paper": {"replan_m": 20.0, "hover_kwargs": {"grid_xy": 3, "grid_z": 2, "refine_iters": 2,
                                                      "led_swaps": False}}})
-    users: dict[str, tuple[int, ...]] = field(default_factory=lambda: {"paper": (5, 10, 15, 20, 25, 30)})
+    # K values per profile; the physical set adds the paper's K = 10 and 30 (Fig. 3's claims)
+    users: dict[str, tuple[int, ...]] = field(default_factory=lambda: {
+        "paper": (5, 10, 15, 20, 25, 30), "physical": (1, 2, 4, 6, 8, 10, 30)})
+    oracle_users_max: int = 10  # the oracle's hover search takes seconds per slot beyond this K
     user_factors: tuple[float, ...] = (0.25, 0.5, 1.0, 1.5, 2.0)
     p_max_factors: tuple[float, ...] = (0.5, 0.75, 1.0, 1.5, 2.0)
     r_min_factors: tuple[float, ...] = (0.25, 0.5, 1.0, 1.5, 2.0)

@@ -261,6 +261,11 @@ def plan_evals(preset: Preset, ppo_models: dict[tuple[str, int], str],
                     for label in sweep_pol:
                         if label in (*LEARNED, "ppo") and which == "users" and int(x) != profile(prof).comm.n_users:
                             continue  # the policy's input size is fixed by its K
+                        if label == "oracle" and which == "users" and int(x) > preset.oracle_users_max:
+                            if n == preset.leds[0]:
+                                notes.append(f"{prof}: no oracle at K={int(x)} (users sweep; above "
+                                             f"{preset.oracle_users_max} its hover search takes seconds per slot)")
+                            continue
                         add(prof, label, params, which, x)
     for prof, label, n in preset.pins:
         if prof in preset.profiles:
