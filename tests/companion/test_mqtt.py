@@ -33,6 +33,21 @@ async def _collect(port, topic, n, timeout=10.0):
     return got
 
 
+async def _collect_until(port, topic, stop, subscribed, timeout=10.0):
+    """JSON payloads on ``topic`` up to the first for which ``stop(payload)``; sets
+    ``subscribed`` once the broker has acknowledged the subscription."""
+    got = []
+    async with aiomqtt.Client("127.0.0.1", port, identifier=f"test-{time.monotonic_ns()}") as c:
+        await c.subscribe(topic, qos=1)
+        subscribed.set()
+        async with asyncio.timeout(timeout):
+            async for m in c.messages:
+                got.append(json.loads(m.payload))
+                if stop(got[-1]):
+                    break
+    return got
+
+
 async def _retained(port, topic, timeout=5.0):
     return (await _collect(port, topic, 1, timeout))[0]
 
@@ -110,11 +125,15 @@ async def test_broker_outage_never_blocks_and_recovers(broker_factory):
         await asyncio.sleep(0.05)
     # reconnected by itself and sent the 50 queued (newest) messages
     assert tel.connected and tel.stats()["queued"] == 0 and tel.published == 50
-    sub = asyncio.create_task(_collect(b.port, "uavvlc/3/state", 1, timeout=15))
-    await asyncio.sleep(0.3)
+    # "published" means handed to the socket: the broker may still be routing the tail of the
+    # 50 queued messages when a new subscriber arrives, so those may come first (in order)
+    subscribed = asyncio.Event()
+    sub = asyncio.create_task(_collect_until(b.port, "uavvlc/3/state", lambda d: d["i"] == 500,
+                                             subscribed, timeout=15))
+    await asyncio.wait_for(subscribed.wait(), 15)
     tel.publish("state", {"i": 500})
-    got = await sub
-    assert json.loads(got[0][1])["i"] == 500
+    seen = [d["i"] for d in await sub]
+    assert seen[-1] == 500 and seen == sorted(seen) and all(450 <= i <= 500 for i in seen), seen
     task.cancel()
 
 
