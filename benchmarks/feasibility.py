@@ -151,21 +151,49 @@ def paper_noise(n_tasks: int, seed: int, log: Any) -> dict[str, Any]:
         out["per_n"][n] = [round(float(x), 3) for x in margins]
         log(f"paper N={n}: median robust margin {np.nanmedian(margins):.1f} dB at sigma^2={ref:g} "
             f"({time.perf_counter() - t0:.0f} s)")
-    m10 = np.nan_to_num(np.array(out["per_n"][10], float), nan=-math.inf)
-    q10 = float(np.quantile(m10, 0.10))
-    sigma2 = ref * 10 ** (q10 / 10) / 2.0  # 90 % feasible at N = 10, then 3 dB slack
-    expo = math.floor(math.log10(sigma2))  # round down to one significant digit
-    sigma2 = math.floor(sigma2 / 10**expo) * 10**expo
+    def q10_noise(margins: list[float], at: float) -> float:
+        """sigma^2 at which >= 90 % of the tasks have a margin >= 3 dB (one significant digit,
+        rounded down); 0 when more than 10 % have none (the search found no allocation)."""
+        m = np.sort(np.nan_to_num(np.array(margins, float), nan=-math.inf))
+        q = float(m[len(m) - math.ceil(0.9 * len(m))])  # ceil(0.9 n) tasks are >= q
+        if not math.isfinite(q):
+            return 0.0
+        s2 = at * 10 ** (q / 10) / 2.0
+        expo = math.floor(math.log10(s2))
+        return math.floor(s2 / 10**expo) * 10**expo
+
+    # stage 1: extrapolated from the reference noise. The search there maximises a negative
+    # margin and can end at other positions than at a feasible noise, so the guess is only
+    # a starting point.
+    first = q10_noise(out["per_n"][10], ref)
+    out["first_guess_noise_a2"] = first
+    # stage 2: re-solved 40 dB below the guess, where the margins are those of feasible
+    # allocations; the chosen sigma^2 from their 10th percentile
+    if first <= 0:
+        raise SystemExit("paper profile: more than 10 % of the tasks have no allocation at sigma_ref^2; "
+                         "no noise level makes 90 % feasible")
+    low = first / 1e4
+    m_low = _paper_margins(_with(base, 10, comm={"noise_var_a2": low}), 10, n_tasks, seed)
+    out["margins_n10_at_low_db"] = [round(float(x), 3) for x in m_low]
+    out["low_noise_a2"] = low
+    sigma2 = q10_noise(m_low, low)
+    if sigma2 <= 0:
+        raise SystemExit(f"paper profile: more than 10 % of the tasks have no allocation even at "
+                         f"sigma^2 = {low:g} A^2 (margins {out['margins_n10_at_low_db']})")
     out["chosen_noise_a2"] = sigma2
     shift = 10 * math.log10(sigma2 / ref)
     out["feasible_fraction_at_chosen"] = {
         n: float(np.mean(np.nan_to_num(np.array(v, float), nan=-math.inf) >= shift)) for n, v in out["per_n"].items()}
-    # the extrapolation checked: solve again at the chosen noise
-    check = _paper_margins(_with(base, 10, comm={"noise_var_a2": sigma2}), 10, n_tasks, seed)
-    out["checked_margins_n10_db"] = [round(float(x), 3) for x in check]
-    out["checked_feasible_fraction_n10"] = float(np.mean(np.nan_to_num(np.array(check), nan=-math.inf) >= 0))
-    log(f"paper: chosen sigma^2 {sigma2:g}; re-solved at it, N=10 feasible "
-        f"{out['checked_feasible_fraction_n10']:.2f}")
+    # the choice checked: solve again at the chosen noise, every N
+    out["checked_feasible_fraction"] = {}
+    for n in N_VALUES:
+        check = _paper_margins(_with(base, n, comm={"noise_var_a2": sigma2}), n, n_tasks, seed)
+        out["checked_feasible_fraction"][n] = float(np.mean(np.nan_to_num(np.array(check), nan=-math.inf) >= 0))
+        if n == 10:
+            out["checked_margins_n10_db"] = [round(float(x), 3) for x in check]
+            out["checked_feasible_fraction_n10"] = out["checked_feasible_fraction"][n]
+    log(f"paper: first guess sigma^2 {first:g}, chosen {sigma2:g}; re-solved at it, feasible "
+        + ", ".join(f"N={n} {v:.2f}" for n, v in out["checked_feasible_fraction"].items()))
     # noise- or interference-limited: the margin's growth when the noise falls 20 dB
     for k in (4, 10, 20, 30):
         a = _paper_margins(_with(base, 10, comm={"n_users": k, "noise_var_a2": ref}), 10, min(n_tasks, 3), seed)
@@ -286,10 +314,15 @@ def markdown(results: list[dict[str, Any]], paper: dict[str, Any] | None, meta: 
         lines += ["## Paper profile noise", "",
                   f"Robust noise margins at sigma_ref^2 = {paper['reference_noise_a2']:g} A^2 "
                   f"(K = 30, R_min = 2, mA currents, P_max 20 W). Chosen sigma^2 = "
-                  f"{paper['chosen_noise_a2']:g} A^2 (10th percentile at N = 10, minus 3 dB, "
-                  "rounded down); re-solved at the chosen sigma^2, N = 10 is robustly feasible on "
-                  f"{100 * paper.get('checked_feasible_fraction_n10', float('nan')):.0f} % of the tasks.", "",
-                  "| N | median robust margin at sigma_ref [dB] | feasible at chosen sigma^2 (extrapolated) |",
+                  f"{paper['chosen_noise_a2']:g} A^2 in two stages: extrapolating the 10th percentile at "
+                  f"N = 10 (minus 3 dB) from sigma_ref^2 gives {paper.get('first_guess_noise_a2', float('nan')):g} A^2, "
+                  "but the search at sigma_ref^2 maximises a negative margin and can end elsewhere than a "
+                  "feasible allocation would, so the margins are solved again 40 dB lower "
+                  f"({paper.get('low_noise_a2', float('nan')):g} A^2) and sigma^2 is their 10th percentile "
+                  "minus 3 dB, rounded down. Re-solved at the chosen sigma^2, P1 is robustly feasible on "
+                  + ", ".join(f"{100 * v:.0f} % (N = {n})" for n, v in paper.get("checked_feasible_fraction", {}).items())
+                  + " of the tasks.", "",
+                  "| N | median robust margin at sigma_ref [dB] | feasible at chosen sigma^2 (extrapolated from sigma_ref) |",
                   "|---|---|---|"]
         for n, v in paper["per_n"].items():
             lines.append(f"| {n} | {np.nanmedian(np.array(v, float)):.1f} | "

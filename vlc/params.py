@@ -314,7 +314,7 @@ def paper() -> SystemParams:
         led=LedParams(n_leds=10, i_low_a=0.0, i_dc0_a=5e-3, i_high_a=10e-3, v_led_v=3.5,
                       zeta_amp=1.2, phi_conv=1.0, dimming_eta=0.5),
         comm=CommParams(n_users=30, r_min_bit_s_hz=2.0, p_max_w=20.0, bandwidth_hz=20e6,
-                        noise_var_a2=6e-31, rate_model="shannon"),  # robust feasibility study
+                        noise_var_a2=1e-36, rate_model="shannon"),  # robust feasibility study (docs/model.md)
         # Paper's propulsion set with E8: R_U = 0.5 m (A_U = 0.79 m^2), k = 0.1.
         rotor=RotorParams(profile_drag_coeff=0.012, air_density_kg_m3=1.225,
                           rotor_solidity=0.05, rotor_disc_area_m2=0.79,
