@@ -102,20 +102,29 @@ def _none(mean: float, n: int, confidence: float, method: str, n_seeds: int = 0)
     return Interval(mean, math.nan, math.nan, n, confidence, method, n_seeds)
 
 
+def _prelude(samples: Sequence[float] | np.ndarray, confidence: float, name: str, method: str,
+             min_n: int) -> tuple[np.ndarray, Interval | None]:
+    """The checked finite samples, and the interval-less result when there are fewer than
+    ``min_n`` of them (NaN mean when there are none), else None."""
+    _check(confidence)
+    x = _finite(samples, name)
+    if x.size == 0:
+        return x, _none(math.nan, 0, confidence, method)
+    if x.size < min_n:
+        return x, _none(float(x.mean()), int(x.size), confidence, method)
+    return x, None
+
+
 def mean_ci(samples: Sequence[float] | np.ndarray, confidence: float = 0.95) -> Interval:
     """Sample mean and the Student-t interval mean ± t_{(1+c)/2, n-1} s / sqrt(n).
 
     Exact coverage for normal samples; no interval below :data:`MIN_N` samples; an empty
     input gives NaN. Non-finite samples are a ``ValueError``.
     """
-    _check(confidence)
-    x = _finite(samples, "mean_ci")
-    n = int(x.size)
-    if n == 0:
-        return _none(math.nan, 0, confidence, "t")
-    m = float(x.mean())
-    if n < MIN_N:
-        return _none(m, n, confidence, "t")
+    x, early = _prelude(samples, confidence, "mean_ci", "t", MIN_N)
+    if early is not None:
+        return early
+    n, m = int(x.size), float(x.mean())
     from scipy.stats import t as student_t
 
     s = float(x.std(ddof=1))
@@ -137,14 +146,10 @@ def bootstrap_ci(samples: Sequence[float] | np.ndarray, confidence: float = 0.95
     max(samples): a bounded quantity's interval stays in its range. No interval below
     :data:`MIN_N_BOOT` samples.
     """
-    _check(confidence)
-    x = _finite(samples, "bootstrap_ci")
-    n = int(x.size)
-    if n == 0:
-        return _none(math.nan, 0, confidence, "bootstrap")
-    m = float(x.mean())
-    if n < MIN_N_BOOT:
-        return _none(m, n, confidence, "bootstrap")
+    x, early = _prelude(samples, confidence, "bootstrap_ci", "bootstrap", MIN_N_BOOT)
+    if early is not None:
+        return early
+    n, m = int(x.size), float(x.mean())
     rng = np.random.default_rng(seed)
     boot = x[rng.integers(0, n, size=(n_boot, n))].mean(axis=1)
     lo, hi = _quantiles(boot, confidence)
