@@ -6,12 +6,14 @@ the stream no training run draws) with a fixed CSI seed in the batched float32 e
 feasible-slot fraction recorded when the model was committed (RECORDED, printed by
 ``python tests/vlc/alloc/test_models.py``) must be met within TOLERANCE: the run is
 deterministic, so only a change of the env, the physics or the model moves it. TOLERANCE is
-6 of the 180 slots, 1.5 times the largest deviation from the recorded value measured for the
-six default models when the numeric path is changed (the float64 per-slot ``decide()`` path
-of vlc.experiments.evaluate instead of the float32 batched one: at most 2 slots) or the CSI
-draws are (seeds 6-9 instead of 5: at most 4 slots); a regression that costs more than 6
-slots of 180 fails. A change to the physics or the env that is intended means re-recording,
-and usually retraining.
+3 of the 180 slots, 1.5 times the largest deviation from the recorded value measured for the
+eight default models when the numeric path is changed (the float64 per-slot ``decide()`` path
+of vlc.experiments.evaluate instead of the float32 batched one) or the CSI draws are (seeds
+6-9 instead of 5): at most 2 slots, at N = 1 (measured for the models committed on
+2026-12-15); a regression that costs more than 3 slots of 180 fails. The paper-profile
+models serve no slot feasibly (docs/allocators.md), so for them the check is that they load
+and still serve none. A change to the physics or the env that is intended means
+re-recording, and usually retraining.
 
 The N = 10 physical model is also held to the product goal on the same tasks, measured
 live: at least greedy's feasible fraction minus 0.02 and a lower mean total power.
@@ -28,15 +30,17 @@ from vlc.alloc.train import heldout_tasks
 from vlc.params import profile
 
 N_TASKS, CSI_SEED = 3, 5
-TOLERANCE = 6 / 180
+TOLERANCE = 3 / 180
 # feasible-slot fraction on the 3 tasks, recorded at commit (see the module docstring)
 RECORDED: dict[tuple[str, str, int], float] = {
-    ("meta-sac", "physical", 10): 0.8500,
-    ("sac", "physical", 10): 0.8556,
-    ("meta-sac", "physical", 20): 0.8778,
-    ("sac", "physical", 20): 0.8778,
     ("meta-sac", "physical", 1): 0.7056,
+    ("meta-sac", "physical", 10): 0.8556,
+    ("meta-sac", "physical", 20): 0.8667,
+    ("meta-sac", "paper", 10): 0.0000,
     ("sac", "physical", 1): 0.7167,
+    ("sac", "physical", 10): 0.8556,
+    ("sac", "physical", 20): 0.8667,
+    ("sac", "paper", 10): 0.0000,
 }
 
 
