@@ -297,7 +297,7 @@ def table(args: argparse.Namespace) -> None:
     from vlc.alloc.baselines import GreedyAllocator, OrbitAllocator
     from vlc.alloc.oracle import OracleAllocator
     from vlc.experiments.evaluate import evaluate_allocators, held_out_tasks
-    from vlc.experiments.stats import mean_ci, ratio_ci
+    from vlc.experiments.stats import bootstrap_ci, hierarchical_ci, mean_ci, ratio_ci
 
     out: dict[str, Any] = {}
     lines = ["# Allocators on held-out tasks", "",
@@ -306,9 +306,14 @@ def table(args: argparse.Namespace) -> None:
              f"{' --no-oracle' if args.no_oracle else ''}`; {_now()}.", "",
              f"{args.tasks} held-out tasks per N (`vlc.experiments.evaluate.held_out_tasks`, seed 0: the stream "
              "`uav-vlc evaluate` uses, which no training run draws), one 60-slot mission each, float64 env. "
-             "Learned rows: every training seed's model on the same tasks; mean over seeds x tasks with a 95 % "
-             "t interval (n = seeds x tasks) and, in brackets after 'seeds', the spread of the per-seed means. "
-             "dP_tot: paired difference to greedy over tasks (95 % t interval); EE ratio: paired bootstrap.", ""]
+             "Learned rows: every training seed's model on the same tasks; the mean over seeds of the per-seed "
+             "task means with a 95 % interval over training seeds and tasks (`vlc.experiments.stats.hierarchical_ci`: "
+             "with 3 seeds the Student-t interval over the 3 seed means, each of which carries its tasks' noise) "
+             "and, in brackets after 'seeds', the range of the per-seed feasible fractions. One-run rows (greedy, "
+             "orbit, oracle: no training seed): a percentile-bootstrap interval over tasks for the feasible "
+             "fraction (it stays in [0, 1]), t intervals for P_tot and EE. dP_tot: the difference to greedy "
+             "paired over tasks, per seed, then over seeds as above; EE ratio: paired bootstrap over seeds x "
+             "tasks pooled.", ""]
     for n in args.leds:
         params = _params(args.profile, n)
         tasks = held_out_tasks(params, args.tasks, 0)
@@ -349,14 +354,18 @@ def table(args: argparse.Namespace) -> None:
             feas = np.concatenate([r["feasible"] for r in runs])
             p = np.concatenate([r["p_tot"] for r in runs])
             ee = np.concatenate([r["ee"] for r in runs])
-            f_ci, p_ci, e_ci = mean_ci(feas), mean_ci(p), mean_ci(ee)
+            if len(runs) > 1:  # over training seeds and tasks (t over the seed means below 5 seeds)
+                f_ci, p_ci, e_ci = (hierarchical_ci([np.asarray(r[k]) for r in runs]) for k in ("feasible", "p_tot", "ee"))
+            else:  # one run: a fraction's interval must stay in [0, 1] (percentile bootstrap)
+                f_ci, p_ci, e_ci = bootstrap_ci(feas), mean_ci(p), mean_ci(ee)
             seed_means = [float(np.mean(r["feasible"])) for r in runs]
             spread = f" [{min(seed_means):.3f}, {max(seed_means):.3f}]" if len(runs) > 1 else ""
             if name == "greedy":
                 dp, er = "-", "-"
                 d_ci = r_ci = None
             else:
-                d_ci = mean_ci(p - np.tile(gp, len(runs)))
+                diffs = [np.asarray(r["p_tot"]) - gp for r in runs]  # paired over tasks, per seed
+                d_ci = hierarchical_ci(diffs) if len(runs) > 1 else mean_ci(diffs[0])
                 r_ci = ratio_ci(ee, np.tile(ge, len(runs)), paired=True)
                 dp = f"{d_ci.mean:+.1f} [{d_ci.low:+.1f}, {d_ci.high:+.1f}] ({100 * d_ci.mean / gp.mean():+.1f} %)"
                 er = f"{r_ci.mean:.3f} [{r_ci.low:.3f}, {r_ci.high:.3f}]"
