@@ -351,13 +351,11 @@ def table(args: argparse.Namespace) -> None:
                   "EE / greedy |", "|---|---:|---|---|---|---|---|"]
         out[n] = {}
         for name, runs in rows.items():
-            feas = np.concatenate([r["feasible"] for r in runs])
-            p = np.concatenate([r["p_tot"] for r in runs])
             ee = np.concatenate([r["ee"] for r in runs])
             if len(runs) > 1:  # over training seeds and tasks (t over the seed means below 5 seeds)
                 f_ci, p_ci, e_ci = (hierarchical_ci([np.asarray(r[k]) for r in runs]) for k in ("feasible", "p_tot", "ee"))
             else:  # one run: a fraction's interval must stay in [0, 1] (percentile bootstrap)
-                f_ci, p_ci, e_ci = bootstrap_ci(feas), mean_ci(p), mean_ci(ee)
+                f_ci, p_ci, e_ci = bootstrap_ci(runs[0]["feasible"]), mean_ci(runs[0]["p_tot"]), mean_ci(ee)
             seed_means = [float(np.mean(r["feasible"])) for r in runs]
             spread = f" [{min(seed_means):.3f}, {max(seed_means):.3f}]" if len(runs) > 1 else ""
             if name == "greedy":

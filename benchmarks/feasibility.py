@@ -139,6 +139,11 @@ def _paper_margins(p: SystemParams, n: int, n_tasks: int, seed: int) -> list[flo
     return out
 
 
+def _margins(values: Any) -> np.ndarray:
+    """Margins [dB] as floats, a task without any allocation (NaN) as -inf."""
+    return np.nan_to_num(np.array(values, float), nan=-math.inf)
+
+
 def paper_noise(n_tasks: int, seed: int, log: Any) -> dict[str, Any]:
     """Robust noise margins of the paper profile at a reference noise; the chosen sigma^2,
     checked by re-solving at it; and a K sweep telling noise- from interference-limited."""
@@ -154,7 +159,7 @@ def paper_noise(n_tasks: int, seed: int, log: Any) -> dict[str, Any]:
     def q10_noise(margins: list[float], at: float) -> float:
         """sigma^2 at which >= 90 % of the tasks have a margin >= 3 dB (one significant digit,
         rounded down); 0 when more than 10 % have none (the search found no allocation)."""
-        m = np.sort(np.nan_to_num(np.array(margins, float), nan=-math.inf))
+        m = np.sort(_margins(margins))
         q = float(m[len(m) - math.ceil(0.9 * len(m))])  # ceil(0.9 n) tasks are >= q
         if not math.isfinite(q):
             return 0.0
@@ -167,11 +172,11 @@ def paper_noise(n_tasks: int, seed: int, log: Any) -> dict[str, Any]:
     # a starting point.
     first = q10_noise(out["per_n"][10], ref)
     out["first_guess_noise_a2"] = first
-    # stage 2: re-solved 40 dB below the guess, where the margins are those of feasible
-    # allocations; the chosen sigma^2 from their 10th percentile
     if first <= 0:
         raise SystemExit("paper profile: more than 10 % of the tasks have no allocation at sigma_ref^2; "
                          "no noise level makes 90 % feasible")
+    # stage 2: re-solved 40 dB below the guess, where the margins are those of feasible
+    # allocations; the chosen sigma^2 from their 10th percentile
     low = first / 1e4
     m_low = _paper_margins(_with(base, 10, comm={"noise_var_a2": low}), 10, n_tasks, seed)
     out["margins_n10_at_low_db"] = [round(float(x), 3) for x in m_low]
@@ -183,15 +188,14 @@ def paper_noise(n_tasks: int, seed: int, log: Any) -> dict[str, Any]:
     out["chosen_noise_a2"] = sigma2
     shift = 10 * math.log10(sigma2 / ref)
     out["feasible_fraction_at_chosen"] = {
-        n: float(np.mean(np.nan_to_num(np.array(v, float), nan=-math.inf) >= shift)) for n, v in out["per_n"].items()}
+        n: float(np.mean(_margins(v) >= shift)) for n, v in out["per_n"].items()}
     # the choice checked: solve again at the chosen noise, every N
     out["checked_feasible_fraction"] = {}
     for n in N_VALUES:
         check = _paper_margins(_with(base, n, comm={"noise_var_a2": sigma2}), n, n_tasks, seed)
-        out["checked_feasible_fraction"][n] = float(np.mean(np.nan_to_num(np.array(check), nan=-math.inf) >= 0))
+        out["checked_feasible_fraction"][n] = float(np.mean(_margins(check) >= 0))
         if n == 10:
             out["checked_margins_n10_db"] = [round(float(x), 3) for x in check]
-            out["checked_feasible_fraction_n10"] = out["checked_feasible_fraction"][n]
     log(f"paper: first guess sigma^2 {first:g}, chosen {sigma2:g}; re-solved at it, feasible "
         + ", ".join(f"N={n} {v:.2f}" for n, v in out["checked_feasible_fraction"].items()))
     # noise- or interference-limited: the margin's growth when the noise falls 20 dB

@@ -21,31 +21,25 @@ from companion.mqtt import MqttTelemetry
 pytestmark = pytest.mark.mqtt
 
 
-async def _collect(port, topic, n, timeout=10.0):
+async def _collect_until(port, topic, stop, subscribed=None, timeout=10.0):
+    """(topic, payload, retain) of the messages on ``topic`` up to the first after which
+    ``stop(messages so far)``; sets the event ``subscribed`` once the broker has acknowledged
+    the subscription."""
     got = []
     async with aiomqtt.Client("127.0.0.1", port, identifier=f"test-{time.monotonic_ns()}") as c:
         await c.subscribe(topic, qos=1)
+        if subscribed is not None:
+            subscribed.set()
         async with asyncio.timeout(timeout):
             async for m in c.messages:
                 got.append((str(m.topic), m.payload, m.retain))
-                if len(got) >= n:
+                if stop(got):
                     break
     return got
 
 
-async def _collect_until(port, topic, stop, subscribed, timeout=10.0):
-    """JSON payloads on ``topic`` up to the first for which ``stop(payload)``; sets
-    ``subscribed`` once the broker has acknowledged the subscription."""
-    got = []
-    async with aiomqtt.Client("127.0.0.1", port, identifier=f"test-{time.monotonic_ns()}") as c:
-        await c.subscribe(topic, qos=1)
-        subscribed.set()
-        async with asyncio.timeout(timeout):
-            async for m in c.messages:
-                got.append(json.loads(m.payload))
-                if stop(got[-1]):
-                    break
-    return got
+async def _collect(port, topic, n, timeout=10.0):
+    return await _collect_until(port, topic, lambda got: len(got) >= n, timeout=timeout)
 
 
 async def _retained(port, topic, timeout=5.0):
@@ -128,11 +122,12 @@ async def test_broker_outage_never_blocks_and_recovers(broker_factory):
     # "published" means handed to the socket: the broker may still be routing the tail of the
     # 50 queued messages when a new subscriber arrives, so those may come first (in order)
     subscribed = asyncio.Event()
-    sub = asyncio.create_task(_collect_until(b.port, "uavvlc/3/state", lambda d: d["i"] == 500,
+    sub = asyncio.create_task(_collect_until(b.port, "uavvlc/3/state",
+                                             lambda got: json.loads(got[-1][1])["i"] == 500,
                                              subscribed, timeout=15))
     await asyncio.wait_for(subscribed.wait(), 15)
     tel.publish("state", {"i": 500})
-    seen = [d["i"] for d in await sub]
+    seen = [json.loads(p)["i"] for _, p, _ in await sub]
     assert seen[-1] == 500 and seen == sorted(seen) and all(450 <= i <= 500 for i in seen), seen
     task.cancel()
 
