@@ -33,7 +33,8 @@ echo "wheel: uav-vlc fly --help took $(( ($(date +%s%N) - t0) / 1000000 )) ms"
 
 mkdir "$work/elsewhere"
 cd "$work/elsewhere"  # not the checkout: models and data must come from the wheel
-"$work/venv/bin/uav-vlc" demo --slots 5 --out run --quiet
+# lock-step: the check is of the install, so a stall of the machine must not end the mission
+"$work/venv/bin/uav-vlc" demo --slots 5 --lockstep --out run --quiet
 "$work/venv/bin/python" - <<'PY'
 import json, pathlib
 s = json.loads(pathlib.Path("run/summary.json").read_text())
