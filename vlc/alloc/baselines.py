@@ -21,9 +21,12 @@ Greedy rule (one pass, closed form, no optimisation; < 1 ms for N <= 20, K <= 30
    gamma the SINR that gives R_min under the profile's rate model (vlc.noma.sinr_target). The factor
    (1 + delta_csi)^2 makes the split robust to the CSI error bound: the true gain is at least
    g_hat / (1 + delta_csi), and only the noise term depends on it.
-   If sum_k p_k exceeds S (C3) or the transmit power exceeds P_max (C2), all amplitudes are
-   scaled down to the binding limit (the slot then misses R_min: the best effort within
-   the hard limits). Users the array cannot see (g_k = 0) get no power.
+   Candidate beams glow the j best-voted active LEDs (j = 1..N_a); on each, users are
+   admitted strongest first while sum_k p_k stays within S (C3) and the transmit power
+   within P_max (C2); the candidate serving the most users, then at the least LED power,
+   wins. Users that do not fit get no power (the slot then misses R_min for them, the
+   others are served), as do users the array cannot see (g_k = 0). Steps 3-4 are
+   vlc/env/beam.py, which the learned policies' ``common-beam`` action shares.
 5. Velocity. Towards a hover point above the users' centroid, at the lowest altitude from
    which every user lies inside 90 % of the receiver field of view (and inside the box);
    without reported user positions the UAV brakes to a hover. When the slots left are
@@ -51,6 +54,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from vlc.alloc.types import Allocation, Observation
+from vlc.env.beam import BeamLimits, common_beam_np
 from vlc.noma import sinr_target
 from vlc.params import SystemParams
 
@@ -62,6 +66,8 @@ class _Dimming:
     n_active: int
     i_dc_a: float
     swing_a: float  # C3 bound on sum_k |w_nk| [A]
+    beam: BeamLimits  # the split's noise and C2 / C3 limits
+
 
 
 class _DimmingCache:
@@ -79,7 +85,8 @@ class _DimmingCache:
             led = self._params.led
             n_active, i_dc = hybrid_dimming(led.dimming_eta, n_leds, led)
             swing = float(peak_swing_a(i_dc, led))
-            d = _Dimming(int(min(max(n_active, 1), n_leds)), float(i_dc), max(swing, 0.0))
+            n_a, swing = int(min(max(n_active, 1), n_leds)), max(swing, 0.0)
+            d = _Dimming(n_a, float(i_dc), swing, BeamLimits.from_params(self._params, n_a, float(i_dc), swing))
             self._cache[n_leds] = d
         return d
 
@@ -151,10 +158,7 @@ class GreedyAllocator:
             raise ValueError(f"GreedyAllocator needs SystemParams, got {type(params).__name__}")
         self.params = params
         self._dimming = _DimmingCache(params)
-        comm, optics = params.comm, params.optics
-        self._gamma = sinr_target(comm.r_min_bit_s_hz, comm.rate_model)
-        self._c = optics.responsivity_a_per_w * optics.eo_efficiency_w_per_a
-        self._robust = (1.0 + optics.csi_error_rel) ** 2
+        self._gamma = sinr_target(params.comm.r_min_bit_s_hz, params.comm.rate_model)
 
     def reset(self, seed: int | None = None) -> None:
         """Greedy keeps no state between slots; present for a uniform allocator API."""
@@ -174,45 +178,9 @@ class GreedyAllocator:
         mask = np.zeros(n_leds, dtype=bool)
         mask[active] = True
 
-        # 3. Candidate common beams: the top-j active LEDs by vote, j = 1..N_a (max entry 1).
-        rank = active  # active LEDs, strongest vote first
-        n_cand = len(rank)
-        beams = np.zeros((n_cand, n_leds))
-        for j in range(n_cand):
-            beams[j, rank[: j + 1]] = np.maximum(votes[rank[: j + 1]], _EPS)
-        beams /= beams.max(axis=1, keepdims=True)
-        gains = h @ beams.T  # [K, J] beam gains g_k (dimensionless)
-
-        # 4. Per candidate: strongest-first closed-form split, admission within C2/C3.
-        order_desc = np.argsort(-gains, axis=0, kind="stable")  # [K, J]
-        g_sorted = np.take_along_axis(gains, order_desc, axis=0)
-        with np.errstate(divide="ignore"):
-            n_eff = np.where(g_sorted > 0.0,
-                             p.comm.noise_var_a2 * self._robust / (self._c * g_sorted) ** 2, np.inf)
-        amp_sorted = np.zeros_like(g_sorted)
-        acc = np.zeros(n_cand)  # sum of p_i^2 over users decoded after (stronger than) k
-        for i in range(n_users):
-            pk2 = self._gamma * (acc + n_eff[i])
-            amp_sorted[i] = np.sqrt(pk2)
-            acc = acc + pk2
-        l1 = np.cumsum(amp_sorted, axis=0)  # [K, J] sum of amplitudes of the i+1 strongest
-        led = p.led
-        p_fixed = (led.v_led_v * led.phi_conv * dim.n_active * dim.i_dc_a + p.comm.p_cir_fixed_w
-                   + p.comm.p_cir_per_led_w * dim.n_active)
-        per_amp = led.v_led_v * led.zeta_amp * beams.sum(axis=1)  # [J] W per A of sum_k p_k
-        limit = np.minimum(dim.swing_a, np.maximum(p.comm.p_max_w - p_fixed, 0.0)
-                           / np.maximum(per_amp, _EPS))  # [J] A
-        fits = np.isfinite(l1) & (l1 <= limit[None, :])
-        served = fits.sum(axis=0)  # nested: the i strongest fit iff every stronger set fits
-        cost = np.where(served > 0, per_amp * np.take_along_axis(
-            l1, np.maximum(served - 1, 0)[None, :], axis=0)[0], 0.0)
-        best = int(np.lexsort((cost, -served))[0])  # most users served, then least LED power
-        m = int(served[best])
-        amp = np.zeros(n_users)
-        amp[order_desc[:m, best]] = amp_sorted[:m, best]
-        b = beams[best]
-        order = order_desc[::-1, best].copy()  # ascending gain: weak user decoded first
-        precoder = np.outer(b, amp)  # [N, K], zero rows for LEDs without signal
+        # 3-4. Common beam over the active LEDs, strongest-first split with admission
+        # (vlc/env/beam.py, shared with the learned policies' common-beam action).
+        precoder, order = common_beam_np(h, mask, np.full(n_users, self._gamma), dim.beam)
 
         # 5. Velocity.
         if _must_go_home(obs, p):
@@ -223,7 +191,7 @@ class GreedyAllocator:
         else:
             vel = _limit_velocity(np.zeros(3), np.asarray(obs.uav_vel_m_s, dtype=float), p)
         return Allocation(precoder_a=precoder, led_mask=mask, i_dc_a=dim.i_dc_a,
-                          velocity_wish_m_s=vel, sic_order=order.astype(np.int64), source=self.name)
+                          velocity_wish_m_s=vel, sic_order=order, source=self.name)
 
 
 class OrbitAllocator:

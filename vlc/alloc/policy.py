@@ -44,6 +44,7 @@ from vlc.alloc.npz import (
     write_numpy_policy,
 )
 from vlc.alloc.types import Allocation, Allocator, Observation
+from vlc.env.beam import common_beam_np, margin_factor
 from vlc.env.spaces import ACTION_MODES, EnvConstants, action_dim, observation_dim
 from vlc.params import SystemParams
 
@@ -197,6 +198,9 @@ def _np_decode(raw: np.ndarray, h_hat: np.ndarray, c: EnvConstants, action_mode:
         a = rest.reshape(n, k)
         w = c.swing_a * a / np.maximum(np.abs(a).sum(-1, keepdims=True), 1.0)
         return w * mask[:, None], mask, v, None
+    if action_mode == "common-beam":
+        w, order = common_beam_np(h_hat, mask, c.sinr_min * margin_factor(np.asarray(rest, float)), c.beam)
+        return w * mask[:, None], mask, v, order
     hm = h_hat * mask[None, :]
     beams = np.maximum(hm.T, 0.0)
     beams = beams / np.maximum(np.abs(beams).max(0, keepdims=True), 1e-30)

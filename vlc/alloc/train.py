@@ -26,6 +26,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from vlc.env.spaces import ACTION_MODES
+
 log = logging.getLogger(__name__)
 
 EVAL_SEED = 20_261_213  # held-out tasks: never drawn by a training run (different stream)
@@ -45,8 +47,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="policy file (default vlc/models/<algo>_<profile>_n<N>_k<K>.pt)")
     p.add_argument("--preset", choices=PRESETS, default="default",
                    help="smoke: a seconds-long run with small networks (tests, CI)")
-    p.add_argument("--action-mode", choices=("full", "structured"), default=None,
-                   help="full W (the paper) or per-user powers on matched beams")
+    p.add_argument("--action-mode", choices=ACTION_MODES, default=None,
+                   help="full W (the paper), per-user powers on matched beams (structured, the default) or "
+                        "per-user margins on greedy's common beam with admission (common-beam)")
     p.add_argument("--eval-every", type=int, default=None, help="slot-steps between evaluations")
     p.add_argument("--eval-tasks", type=int, default=None, help="held-out tasks per evaluation")
     p.add_argument("--checkpoint", type=Path, default=None,

@@ -33,6 +33,7 @@ from vlc.params import SystemParams
 DEMONSTRATORS = ("orbit", "greedy")
 SCORE = 0.8  # LED score of a glowing LED (-SCORE: dark); only the ranking matters
 MARGIN_RAW = -0.7  # structured action: SINR margin 10^((a + 1) / 2) = 1.41 (1.5 dB) over R_min's
+COMMON_MARGIN_RAW = -0.95  # common-beam action: inside the 0 dB floor (vlc.env.beam.margin_factor)
 
 
 def make_demonstrator(name: str, params: SystemParams) -> Any:
@@ -49,12 +50,15 @@ def raw_action(a: Allocation, c: EnvConstants, action_mode: str) -> np.ndarray:
     """A raw action [D] in [-1, 1] that decodes to (nearly) the allocation ``a``: LED scores
     +-SCORE by the mask, the velocity wish over V_max, then the full W over the swing
     (``full``, exact) or the SINR margin MARGIN_RAW for every user (``structured``: the beams
-    are the matched filters there, not ``a``'s)."""
+    are the matched filters there, not ``a``'s), or 0 dB (``common-beam``: greedy's beam and
+    split, so the decoded action is the demonstrator's allocation)."""
     vmax = c.params.flight.v_max_m_s
     scores = np.where(np.asarray(a.led_mask, bool), SCORE, -SCORE)
     v = np.clip(np.asarray(a.velocity_wish_m_s, float) / vmax, -1.0, 1.0)
     if action_mode == "full":
         rest = np.clip(np.asarray(a.precoder_a, float) / max(c.swing_a, 1e-30), -1.0, 1.0).ravel()
+    elif action_mode == "common-beam":
+        rest = np.full(c.n_users, COMMON_MARGIN_RAW)
     else:
         rest = np.full(c.n_users, MARGIN_RAW)
     return np.concatenate([scores, v, rest]).astype(np.float32)

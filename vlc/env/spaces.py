@@ -14,11 +14,12 @@ from vlc._backend import torch  # imported on first use: the spaces' sizes need 
 from vlc.alloc.types import Allocation, Observation
 from vlc.channel import led_directions
 from vlc.dimming import hybrid_dimming, peak_swing_a
+from vlc.env.beam import BeamLimits, common_beam_torch, margin_factor
 from vlc.params import SystemParams
 from vlc.power import propulsion_power_w
 
-ActionMode = Literal["full", "structured"]
-ACTION_MODES = ("full", "structured")
+ActionMode = Literal["full", "structured", "common-beam"]
+ACTION_MODES = ("full", "structured", "common-beam")
 _CSI_FLOOR = 1e-10  # floor of the SNR feature (h = 0 maps to log10(1e-10) = -10)
 
 
@@ -42,6 +43,7 @@ class EnvConstants:
     hi_m: tuple[float, float, float]
     half_extent_m: tuple[float, float, float]
     led_dirs: np.ndarray = field(repr=False)
+    beam: BeamLimits = field(repr=False)  # the common-beam split's limits (vlc/env/beam.py)
 
     @classmethod
     def from_params(cls, params: SystemParams) -> EnvConstants:
@@ -70,7 +72,8 @@ class EnvConstants:
                    swing_a=swing, p_ref_w=p_ref, p_lo_w=min(p_lo, p_ref), snr_scale=float(snr_scale),
                    sinr_min=float(sinr_min), noise_amp2=float(noise_amp2),
                    home_m=tuple(float(x) for x in fl.home_m), lo_m=lo, hi_m=hi,  # type: ignore[arg-type]
-                   half_extent_m=half, led_dirs=led_directions(n, o.led_tilt_deg))  # type: ignore[arg-type]
+                   half_extent_m=half, led_dirs=led_directions(n, o.led_tilt_deg),  # type: ignore[arg-type]
+                   beam=BeamLimits.from_params(params, int(n_a), float(i_dc), swing))
 
 
 def observation_dim(params: SystemParams) -> int:
@@ -79,7 +82,8 @@ def observation_dim(params: SystemParams) -> int:
 
 
 def action_dim(params: SystemParams, action_mode: ActionMode = "full") -> int:
-    """Size of the action: N (LED scores) + 3 (velocity) + N K (full W) or K (structured)."""
+    """Size of the action: N (LED scores) + 3 (velocity) + N K (full W) or K (structured,
+    common-beam)."""
     _check_mode(action_mode)
     n, k = params.led.n_leds, params.comm.n_users
     return n + 3 + (n * k if action_mode == "full" else k)
@@ -155,6 +159,12 @@ def decode_action(raw: torch.Tensor, h_hat: torch.Tensor, c: EnvConstants,
     ``10^((a_k + 1) / 2)`` (0 to 10 dB) over the SINR that gives R_min, turned into amplitudes
     by the closed-form SIC recursion from the strongest user down (on h_hat). W is scaled
     down as a whole when a row would exceed C3.
+
+    ``common-beam`` (greedy's precoder on the policy's LEDs): one beam over the active LEDs
+    weighted by the users' votes, the K action entries SINR margins
+    (:func:`vlc.env.beam.margin_factor`: 0 dB up to a_k = -0.9, then up to 10 dB at 1) over
+    R_min's on the CSI error bound, strongest users admitted first within
+    C2 and C3 (vlc/env/beam.py). At 0 dB and greedy's LEDs it is greedy's allocation.
     """
     raw = raw.clamp(-1.0, 1.0)
     b = raw.shape[0]
@@ -170,6 +180,9 @@ def decode_action(raw: torch.Tensor, h_hat: torch.Tensor, c: EnvConstants,
         a = rest.reshape(b, n, k)
         w = c.swing_a * a / a.abs().sum(-1, keepdim=True).clamp_min(1.0)
         return w * mask[:, :, None], mask, v, None
+    if action_mode == "common-beam":
+        w, order = common_beam_torch(h_hat.to(raw.dtype), mask, c.sinr_min * margin_factor(rest), c.beam, c.n_active)
+        return w * mask[:, :, None], mask, v, order
     if action_mode != "structured":
         _check_mode(action_mode)
     hm = h_hat.to(raw.dtype) * mask[:, None, :]  # [B, K, N], inactive LEDs zeroed

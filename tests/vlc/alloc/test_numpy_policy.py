@@ -45,7 +45,7 @@ def _assert_same_allocation(a, b):
     assert a.i_dc_a == b.i_dc_a
 
 
-@pytest.mark.parametrize("mode", ["structured", "full"])
+@pytest.mark.parametrize("mode", ["structured", "full", "common-beam"])
 def test_save_writes_an_npz_twin_that_decides_identically(tmp_path, params, mode):
     torch.manual_seed(1)
     actor = Actor(observation_dim(params), action_dim(params, mode), (32, 16))

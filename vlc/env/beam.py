@@ -1,0 +1,152 @@
+"""The common-beam precoder with admission: greedy's steps 3-4 (vlc/alloc/baselines.py) for a
+given LED mask and per-user SINR margins, in numpy for one slot (the companion's flight path,
+no torch) and in torch for a batch (the training environment).
+
+Rule. Every user splits one vote over the LEDs in proportion to its estimated gains,
+v_n = sum_k h_kn / sum_n' h_kn'; the active LEDs are ranked by vote. Candidate beams
+j = 1..N_a glow the j best-voted active LEDs with weights v_n (max entry 1). On a candidate,
+the users are served strongest first (beam gain g_k = h_k^T b) with the smallest amplitudes
+that meet their target SINR gamma_k on the CSI error bound:
+p_k^2 = gamma_k (sum_{i stronger} p_i^2 + sigma^2 (1 + delta)^2 / (c g_k)^2), while
+sum_k p_k stays within min(S, (P_max - P_fixed) / (V_LED zeta sum_n b_n)) (C3, C2). The
+candidate serving the most users, then at the least LED power, is chosen; W = b p^T and the
+SIC order is ascending g_k (weak user decoded first). Users that do not fit get no power:
+admission control instead of scaling everyone below R_min.
+
+With gamma_k = gamma (margin 0 dB) and greedy's own mask this is exactly greedy's precoder
+(tests/vlc/env/test_beam.py). The ``common-beam`` action mode (vlc/env/spaces.py) sets the
+mask and the margins (:func:`margin_factor`) from the policy.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+_EPS = 1e-300
+MARGIN_FLOOR_RAW = -0.9  # raw margin entries at or below this are 0 dB (greedy's targets)
+
+
+def margin_factor(a: Any) -> Any:
+    """SINR margin factor 10^clip((a + 0.9) / 1.9, 0, 1) of raw entries a in [-1, 1]:
+    0 dB for a <= -0.9 (a demonstrator's 0 dB is reachable by a tanh policy), 10 dB at a = 1.
+    numpy or torch in, the same kind out."""
+    x = (a - MARGIN_FLOOR_RAW) / (1.0 - MARGIN_FLOOR_RAW)
+    if isinstance(a, np.ndarray):
+        return np.power(10.0, np.clip(x, 0.0, 1.0))
+    return 10.0 ** x.clamp(0.0, 1.0)
+
+
+@dataclass(frozen=True)
+class BeamLimits:
+    """What the split needs besides the gains: the robust noise sigma^2 (1 + delta)^2 / c^2
+    referred to the drive current [A^2], the C3 swing S [A], the C2 headroom
+    P_max - P_fixed [W] and the LED power per A of sum_k p_k per unit beam weight [W/A]."""
+
+    noise_robust_a2: float
+    swing_a: float
+    headroom_w: float
+    w_per_amp: float
+
+    @classmethod
+    def from_params(cls, params: Any, n_active: int, i_dc_a: float, swing_a: float) -> BeamLimits:
+        led, comm, o = params.led, params.comm, params.optics
+        p_fixed = (led.v_led_v * led.phi_conv * n_active * i_dc_a + comm.p_cir_fixed_w
+                   + comm.p_cir_per_led_w * n_active)
+        noise = comm.noise_var_a2 / (o.responsivity_a_per_w * o.eo_efficiency_w_per_a) ** 2
+        return cls(noise_robust_a2=float(noise * (1.0 + o.csi_error_rel) ** 2), swing_a=float(swing_a),
+                   headroom_w=float(max(comm.p_max_w - p_fixed, 0.0)), w_per_amp=float(led.v_led_v * led.zeta_amp))
+
+
+def common_beam_np(h_hat: np.ndarray, mask: np.ndarray, gamma: np.ndarray, lim: BeamLimits
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """Precoder W [N, K] A and SIC order [K] for one slot: estimates h_hat [K, N], active
+    LEDs ``mask`` [N] bool, per-user target SINRs ``gamma`` [K]."""
+    h = np.maximum(np.nan_to_num(np.asarray(h_hat, float), nan=0.0, posinf=0.0, neginf=0.0), 0.0)
+    n_users, n_leds = h.shape
+    votes = (h / np.maximum(h.sum(axis=1, keepdims=True), _EPS)).sum(axis=0)
+    mask = np.asarray(mask, bool)
+    rank = np.argsort(np.where(mask, -votes, np.inf), kind="stable")[: int(mask.sum())]
+    n_cand = len(rank)
+    if n_cand == 0 or n_users == 0:
+        return np.zeros((n_leds, n_users)), np.arange(n_users, dtype=np.int64)
+    beams = np.zeros((n_cand, n_leds))
+    for j in range(n_cand):
+        beams[j, rank[: j + 1]] = np.maximum(votes[rank[: j + 1]], _EPS)
+    beams /= beams.max(axis=1, keepdims=True)
+    gains = h @ beams.T  # [K, J]
+    order_desc = np.argsort(-gains, axis=0, kind="stable")
+    g_sorted = np.take_along_axis(gains, order_desc, axis=0)
+    gam = np.asarray(gamma, float)[order_desc]  # [K, J] targets in each candidate's order
+    with np.errstate(divide="ignore"):
+        n_eff = np.where(g_sorted > 0.0, lim.noise_robust_a2 / g_sorted**2, np.inf)
+    amp_sorted = np.zeros_like(g_sorted)
+    acc = np.zeros(n_cand)
+    for i in range(n_users):
+        pk2 = gam[i] * (acc + n_eff[i])
+        amp_sorted[i] = np.sqrt(pk2)
+        acc = acc + pk2
+    l1 = np.cumsum(amp_sorted, axis=0)
+    per_amp = lim.w_per_amp * beams.sum(axis=1)  # [J] W per A
+    limit = np.minimum(lim.swing_a, lim.headroom_w / np.maximum(per_amp, _EPS))
+    served = (np.isfinite(l1) & (l1 <= limit[None, :])).sum(axis=0)
+    cost = np.where(served > 0, per_amp * np.take_along_axis(
+        l1, np.maximum(served - 1, 0)[None, :], axis=0)[0], 0.0)
+    best = int(np.lexsort((cost, -served))[0])
+    m = int(served[best])
+    amp = np.zeros(n_users)
+    amp[order_desc[:m, best]] = amp_sorted[:m, best]
+    return np.outer(beams[best], amp), order_desc[::-1, best].astype(np.int64)
+
+
+def common_beam_torch(h_hat: Any, mask: Any, gamma: Any, lim: BeamLimits, n_active: int) -> tuple[Any, Any]:
+    """Batched :func:`common_beam_np`: h_hat [B, K, N], mask [B, N] 0/1 with ``n_active``
+    ones, gamma [B, K] -> (W [B, N, K], SIC order [B, K])."""
+    import torch
+
+    h = torch.nan_to_num(h_hat, nan=0.0, posinf=0.0, neginf=0.0).clamp_min(0.0)
+    b, k, n = h.shape
+    dt = h.dtype
+    eps = torch.finfo(dt).tiny  # 1e-300 is 0 in float32
+    votes = (h / h.sum(-1, keepdim=True).clamp_min(eps)).sum(1)  # [B, N]
+    on = mask > 0.5
+    key = torch.where(on, -votes, torch.full_like(votes, float("inf")))
+    rank = torch.argsort(key, dim=-1, stable=True)  # active LEDs first, best vote first
+    pos = torch.empty_like(rank).scatter_(-1, rank, torch.arange(n).expand(b, n))  # rank of each LED
+    n_cand = n_active
+    j = torch.arange(n_cand)
+    inc = (pos[:, None, :] <= j[None, :, None]) & on[:, None, :]  # [B, J, N]
+    beams = torch.where(inc, votes.clamp_min(eps)[:, None, :], torch.zeros((), dtype=dt))
+    beams = beams / beams.amax(-1, keepdim=True).clamp_min(eps)
+    gains = h @ beams.transpose(1, 2)  # [B, K, J]
+    order_desc = torch.argsort(-gains, dim=1, stable=True)
+    g_sorted = torch.take_along_dim(gains, order_desc, 1)
+    gam = torch.take_along_dim(gamma.to(dt)[:, :, None].expand(b, k, n_cand), order_desc, 1)
+    inf = torch.full((), float("inf"), dtype=dt)
+    n_eff = torch.where(g_sorted > 0.0, lim.noise_robust_a2 / g_sorted.clamp_min(eps) ** 2, inf)
+    amp_rows = []
+    acc = torch.zeros(b, n_cand, dtype=dt)
+    for i in range(k):
+        pk2 = gam[:, i] * (acc + n_eff[:, i])
+        amp_rows.append(pk2.sqrt())
+        acc = acc + pk2
+    amp_sorted = torch.stack(amp_rows, 1)  # [B, K, J]
+    l1 = torch.cumsum(amp_sorted, 1)
+    per_amp = lim.w_per_amp * beams.sum(-1)  # [B, J] W per A
+    limit = (lim.headroom_w / per_amp.clamp_min(eps)).clamp_max(lim.swing_a)  # [B, J]
+    served = (torch.isfinite(l1) & (l1 <= limit[:, None, :])).sum(1)  # [B, J]
+    last = torch.take_along_dim(l1, (served - 1).clamp_min(0)[:, None, :], 1)[:, 0]
+    cost = torch.where(served > 0, per_amp * last, torch.zeros((), dtype=dt))
+    # most served, then least cost, then the first candidate (np.lexsort's order)
+    best_served = served.amax(-1, keepdim=True)
+    cost_key = torch.where(served == best_served, cost, inf)
+    best = torch.argmin(cost_key, dim=-1)  # first minimum
+    m = torch.take_along_dim(served, best[:, None], 1)[:, 0]  # [B]
+    od = torch.take_along_dim(order_desc, best[:, None, None].expand(b, k, 1), 2)[..., 0]  # [B, K]
+    am = torch.take_along_dim(amp_sorted, best[:, None, None].expand(b, k, 1), 2)[..., 0]
+    am = torch.where(torch.arange(k)[None, :] < m[:, None], am, torch.zeros((), dtype=dt))
+    amp = torch.zeros(b, k, dtype=dt).scatter_(1, od, am)
+    beam = torch.take_along_dim(beams, best[:, None, None].expand(b, 1, n), 1)[:, 0]  # [B, N]
+    return beam[:, :, None] * amp[:, None, :], od.flip(1)
