@@ -1,6 +1,7 @@
-"""The common-beam precoder (vlc/env/beam.py) and the ``common-beam`` action mode: greedy's
-precoder on greedy's LEDs at 0 dB, torch batch equal to numpy, admission that meets every
-admitted user's target exactly (the SIC recursion solved by hand below)."""
+"""The common-beam precoder (vlc/env/beam.py) and the ``common-beam`` action mode: zero LED
+residuals and 0 dB margins decode to greedy's allocation, torch batch equal to numpy,
+admission that meets every admitted user's target exactly (the SIC recursion solved by hand
+below)."""
 
 from __future__ import annotations
 
@@ -23,6 +24,9 @@ def test_zero_margin_on_greedys_leds_is_greedys_precoder(name):
     greedy = GreedyAllocator(p)
     env = BatchedUavVlcEnv(p, 4, action_mode="common-beam", dtype=torch.float64, seed=3)
     env.reset()
+    # random flight, seeded; it leaves users out of sight at times (every vote 0: the LED
+    # ranking then falls back to the index, in both decoders)
+    gen = torch.Generator().manual_seed(11)
     for _ in range(5):
         for i in range(4):
             obs = env.observation(i)
@@ -36,7 +40,12 @@ def test_zero_margin_on_greedys_leds_is_greedys_precoder(name):
             np.testing.assert_array_equal(mask2, g.led_mask)
             np.testing.assert_allclose(w2, g.precoder_a, rtol=1e-12, atol=0.0)
             np.testing.assert_array_equal(order2, g.sic_order)
-        env.step(torch.rand(4, env.act_dim, dtype=torch.float64) * 2 - 1)
+            # the batched decoder (float64) too
+            w3, mask3, _v3, _o3 = decode_action(torch.as_tensor(raw, dtype=torch.float64)[None],
+                                                  env.h_hat[i:i + 1], c, "common-beam")
+            np.testing.assert_array_equal(mask3[0].numpy() > 0.5, g.led_mask)
+            np.testing.assert_allclose(w3[0].numpy(), g.precoder_a, rtol=1e-9, atol=0.0)
+        env.step(torch.rand(4, env.act_dim, dtype=torch.float64, generator=gen) * 2 - 1)
 
 
 @pytest.mark.parametrize("name", ["physical", "paper"])
@@ -97,3 +106,16 @@ def test_margin_factor_has_a_zero_db_floor_and_ten_db_at_the_top():
     a = np.array([-1.0, -0.95, -0.9, 0.05, 1.0])
     np.testing.assert_allclose(margin_factor(a), [1.0, 1.0, 1.0, 10 ** 0.5, 10.0], rtol=1e-12)
     np.testing.assert_allclose(margin_factor(torch.as_tensor(a)).numpy(), margin_factor(a), rtol=1e-12)
+
+
+def test_no_user_in_sight_glows_the_first_leds_in_both_decoders():
+    """Every vote 0 and zero residuals: a tie over all LEDs, broken by index in the batched
+    decoder as in numpy's stable argsort (the flight path); no signal (nobody to serve)."""
+    c = EnvConstants.from_params(profile("physical"))
+    raw = np.zeros(c.n_leds + 3 + c.n_users)
+    h = np.zeros((c.n_users, c.n_leds))
+    w, mask, _v, _o = _np_decode(raw, h, c, "common-beam")
+    wt, mt, _vt, _ot = decode_action(torch.as_tensor(raw)[None], torch.as_tensor(h)[None], c, "common-beam")
+    np.testing.assert_array_equal(mask, np.arange(c.n_leds) < c.n_active)
+    np.testing.assert_array_equal(mt[0].numpy() > 0.5, mask)
+    assert not w.any() and not wt.any()

@@ -44,7 +44,7 @@ from vlc.alloc.npz import (
     write_numpy_policy,
 )
 from vlc.alloc.types import Allocation, Allocator, Observation
-from vlc.env.beam import common_beam_np, margin_factor
+from vlc.env.beam import common_beam_np, led_votes_np, margin_factor
 from vlc.env.spaces import ACTION_MODES, EnvConstants, action_dim, observation_dim
 from vlc.params import SystemParams
 
@@ -188,7 +188,11 @@ def _np_decode(raw: np.ndarray, h_hat: np.ndarray, c: EnvConstants, action_mode:
     raw = np.clip(raw, -1.0, 1.0)
     n, k = c.n_leds, c.n_users
     vmax = c.params.flight.v_max_m_s
-    top = np.argsort(-raw[:n], kind="stable")[: c.n_active]
+    scores = raw[:n]
+    if action_mode == "common-beam":  # residuals on greedy's votes (vlc/env/beam.py)
+        votes = led_votes_np(h_hat)
+        scores = scores + votes / max(float(votes.max()), 1e-300)
+    top = np.argsort(-scores, kind="stable")[: c.n_active]
     mask = np.zeros(n, dtype=bool)
     mask[top] = True
     v = raw[n:n + 3] * vmax

@@ -50,10 +50,13 @@ def raw_action(a: Allocation, c: EnvConstants, action_mode: str) -> np.ndarray:
     """A raw action [D] in [-1, 1] that decodes to (nearly) the allocation ``a``: LED scores
     +-SCORE by the mask, the velocity wish over V_max, then the full W over the swing
     (``full``, exact) or the SINR margin MARGIN_RAW for every user (``structured``: the beams
-    are the matched filters there, not ``a``'s), or 0 dB (``common-beam``: greedy's beam and
-    split, so the decoded action is the demonstrator's allocation)."""
+    are the matched filters there, not ``a``'s), or 0 dB and zero LED residuals
+    (``common-beam``: greedy's LEDs, beam and split, so the decoded action is the
+    demonstrator's allocation; its LED mask must be greedy's, as greedy's and the orbit's are)."""
     vmax = c.params.flight.v_max_m_s
     scores = np.where(np.asarray(a.led_mask, bool), SCORE, -SCORE)
+    if action_mode == "common-beam":  # residuals on greedy's votes: 0 keeps greedy's LEDs
+        scores = np.zeros(c.n_leds)
     v = np.clip(np.asarray(a.velocity_wish_m_s, float) / vmax, -1.0, 1.0)
     if action_mode == "full":
         rest = np.clip(np.asarray(a.precoder_a, float) / max(c.swing_a, 1e-30), -1.0, 1.0).ravel()

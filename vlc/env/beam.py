@@ -14,8 +14,10 @@ SIC order is ascending g_k (weak user decoded first). Users that do not fit get 
 admission control instead of scaling everyone below R_min.
 
 With gamma_k = gamma (margin 0 dB) and greedy's own mask this is exactly greedy's precoder
-(tests/vlc/env/test_beam.py). The ``common-beam`` action mode (vlc/env/spaces.py) sets the
-mask and the margins (:func:`margin_factor`) from the policy.
+(tests/vlc/test_beam.py). The ``common-beam`` action mode (vlc/env/spaces.py) takes the
+margins (:func:`margin_factor`) and the LED scores from the policy, the scores as residuals
+on the votes (score_n = a_n + v_n / max v): a = 0 glows greedy's LEDs, and a policy can
+still turn any LED on or off.
 """
 
 from __future__ import annotations
@@ -60,13 +62,28 @@ class BeamLimits:
                    headroom_w=float(max(comm.p_max_w - p_fixed, 0.0)), w_per_amp=float(led.v_led_v * led.zeta_amp))
 
 
+def led_votes_np(h_hat: np.ndarray) -> np.ndarray:
+    """The users' LED votes v_n = sum_k h_kn / sum_n' h_kn' [N] of estimates h_hat [K, N]
+    (non-finite and negative entries count as 0)."""
+    h = np.maximum(np.nan_to_num(np.asarray(h_hat, float), nan=0.0, posinf=0.0, neginf=0.0), 0.0)
+    return (h / np.maximum(h.sum(axis=1, keepdims=True), _EPS)).sum(axis=0)
+
+
+def led_votes_torch(h_hat: Any) -> Any:
+    """Batched :func:`led_votes_np`: h_hat [B, K, N] -> [B, N]."""
+    import torch
+
+    h = torch.nan_to_num(h_hat, nan=0.0, posinf=0.0, neginf=0.0).clamp_min(0.0)
+    return (h / h.sum(-1, keepdim=True).clamp_min(torch.finfo(h.dtype).tiny)).sum(1)
+
+
 def common_beam_np(h_hat: np.ndarray, mask: np.ndarray, gamma: np.ndarray, lim: BeamLimits
                    ) -> tuple[np.ndarray, np.ndarray]:
     """Precoder W [N, K] A and SIC order [K] for one slot: estimates h_hat [K, N], active
     LEDs ``mask`` [N] bool, per-user target SINRs ``gamma`` [K]."""
     h = np.maximum(np.nan_to_num(np.asarray(h_hat, float), nan=0.0, posinf=0.0, neginf=0.0), 0.0)
     n_users, n_leds = h.shape
-    votes = (h / np.maximum(h.sum(axis=1, keepdims=True), _EPS)).sum(axis=0)
+    votes = led_votes_np(h)
     mask = np.asarray(mask, bool)
     rank = np.argsort(np.where(mask, -votes, np.inf), kind="stable")[: int(mask.sum())]
     n_cand = len(rank)
@@ -110,7 +127,7 @@ def common_beam_torch(h_hat: Any, mask: Any, gamma: Any, lim: BeamLimits, n_acti
     b, k, n = h.shape
     dt = h.dtype
     eps = torch.finfo(dt).tiny  # 1e-300 is 0 in float32
-    votes = (h / h.sum(-1, keepdim=True).clamp_min(eps)).sum(1)  # [B, N]
+    votes = led_votes_torch(h)  # [B, N]
     on = mask > 0.5
     key = torch.where(on, -votes, torch.full_like(votes, float("inf")))
     rank = torch.argsort(key, dim=-1, stable=True)  # active LEDs first, best vote first

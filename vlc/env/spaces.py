@@ -14,7 +14,7 @@ from vlc._backend import torch  # imported on first use: the spaces' sizes need 
 from vlc.alloc.types import Allocation, Observation
 from vlc.channel import led_directions
 from vlc.dimming import hybrid_dimming, peak_swing_a
-from vlc.env.beam import BeamLimits, common_beam_torch, margin_factor
+from vlc.env.beam import BeamLimits, common_beam_torch, led_votes_torch, margin_factor
 from vlc.params import SystemParams
 from vlc.power import propulsion_power_w
 
@@ -160,17 +160,22 @@ def decode_action(raw: torch.Tensor, h_hat: torch.Tensor, c: EnvConstants,
     by the closed-form SIC recursion from the strongest user down (on h_hat). W is scaled
     down as a whole when a row would exceed C3.
 
-    ``common-beam`` (greedy's precoder on the policy's LEDs): one beam over the active LEDs
+    ``common-beam`` (greedy's precoder on the policy's LEDs; the LED scores are residuals on
+    greedy's normalised votes, score_n = a_n + v_n / max v): one beam over the active LEDs
     weighted by the users' votes, the K action entries SINR margins
     (:func:`vlc.env.beam.margin_factor`: 0 dB up to a_k = -0.9, then up to 10 dB at 1) over
     R_min's on the CSI error bound, strongest users admitted first within
-    C2 and C3 (vlc/env/beam.py). At 0 dB and greedy's LEDs it is greedy's allocation.
+    C2 and C3 (vlc/env/beam.py). At a = 0 for the scores and 0 dB it is greedy's allocation.
     """
     raw = raw.clamp(-1.0, 1.0)
     b = raw.shape[0]
     n, k = c.n_leds, c.n_users
     scores = raw[:, :n]
-    top = torch.topk(scores, c.n_active, dim=-1).indices
+    if action_mode == "common-beam":  # residuals on greedy's votes (vlc/env/beam.py)
+        votes = led_votes_torch(h_hat.to(raw.dtype))
+        scores = scores + votes / votes.amax(-1, keepdim=True).clamp_min(torch.finfo(raw.dtype).tiny)
+    # stable: ties (an LED no user sees, residual 0) go to the lower index, as numpy's argsort
+    top = torch.argsort(-scores, dim=-1, stable=True)[:, :c.n_active]
     mask = torch.zeros(b, n, dtype=raw.dtype).scatter_(-1, top, 1.0)
     v = raw[:, n:n + 3] * c.params.flight.v_max_m_s
     vn = torch.linalg.vector_norm(v, dim=-1, keepdim=True)
