@@ -139,9 +139,58 @@ def _paper_margins(p: SystemParams, n: int, n_tasks: int, seed: int) -> list[flo
     return out
 
 
+def _paper_margins_two_points(p: SystemParams, n: int, n_tasks: int, seed: int) -> dict[str, list[float]]:
+    """Robust noise margins [dB] at two hover candidates per task: the oracle's search (which
+    minimises the nominal transmit power, so it can end where the robust margin is poor) and
+    greedy's hover point (above the users' centroid, all of them inside 90 % of the field of
+    view) with greedy's LED set and SIC order; P1 is robustly feasible at a task's best hover
+    point if either margin is >= 0."""
+    from vlc.alloc.baselines import GreedyAllocator, hover_point
+    from vlc.alloc.types import Observation
+
+    rng = np.random.default_rng(seed)
+    dirs = led_directions(n, p.optics.led_tilt_deg)
+    greedy = GreedyAllocator(p)
+    oracle, at_greedy = [], []
+    for _ in range(n_tasks):
+        task = sample_task(rng, p)
+        hv = search_hover(task.user_pos0_m, p, grid_xy=3, grid_z=3, refine_iters=8)
+        h = los_gain(hv.position_m, task.user_pos0_m, dirs, p.optics)
+        oracle.append(noise_margin_db(h, hv.result.led_mask, hv.result.order, p, robust=True))
+        q = hover_point(task.user_pos0_m, p)
+        hg = los_gain(q, task.user_pos0_m, dirs, p.optics)
+        a = greedy.decide(Observation(csi_hat=hg, uav_pos_m=q, uav_vel_m_s=np.zeros(3), slots_left=p.flight.n_slots,
+                                      user_pos_m=task.user_pos0_m))
+        at_greedy.append(noise_margin_db(hg, a.led_mask, a.sic_order, p, robust=True))
+    best = np.maximum(_margins(oracle), _margins(at_greedy))
+    return {"oracle_point_db": [round(float(x), 3) for x in oracle],
+            "greedy_point_db": [round(float(x), 3) for x in at_greedy],
+            "best_db": [round(float(x), 3) for x in best]}
+
+
 def _margins(values: Any) -> np.ndarray:
     """Margins [dB] as floats, a task without any allocation (NaN) as -inf."""
     return np.nan_to_num(np.array(values, float), nan=-math.inf)
+
+
+def paper_check_two_points(sigma2: float, n_tasks: int, seed: int, log: Any) -> dict[str, Any]:
+    """The chosen sigma^2 checked at the better of two hover candidates per task (the oracle's
+    and greedy's, :func:`_paper_margins_two_points`): feasible fraction and the headroom, the
+    10th percentile of the best margins (how far the noise could rise with 90 % of the tasks
+    still robustly feasible)."""
+    base = profile("paper")
+    out: dict[str, Any] = {"two_point_margins": {}, "two_point_feasible_fraction": {}, "two_point_q10_db": {}}
+    for n in N_VALUES:
+        t0 = time.perf_counter()
+        m = _paper_margins_two_points(_with(base, n, comm={"noise_var_a2": sigma2}), n, n_tasks, seed)
+        best = np.sort(_margins(m["best_db"]))
+        out["two_point_margins"][n] = m
+        out["two_point_feasible_fraction"][n] = float(np.mean(best >= 0))
+        out["two_point_q10_db"][n] = float(best[len(best) - math.ceil(0.9 * len(best))])
+        log(f"paper N={n} at sigma^2={sigma2:g}, best of oracle's and greedy's hover point: "
+            f"{100 * out['two_point_feasible_fraction'][n]:.0f} % feasible, 10th percentile margin "
+            f"{out['two_point_q10_db'][n]:.1f} dB ({time.perf_counter() - t0:.0f} s)")
+    return out
 
 
 def paper_noise(n_tasks: int, seed: int, log: Any) -> dict[str, Any]:
@@ -198,6 +247,7 @@ def paper_noise(n_tasks: int, seed: int, log: Any) -> dict[str, Any]:
             out["checked_margins_n10_db"] = [round(float(x), 3) for x in check]
     log(f"paper: first guess sigma^2 {first:g}, chosen {sigma2:g}; re-solved at it, feasible "
         + ", ".join(f"N={n} {v:.2f}" for n, v in out["checked_feasible_fraction"].items()))
+    out.update(paper_check_two_points(sigma2, n_tasks, seed, log))
     # noise- or interference-limited: the margin's growth when the noise falls 20 dB
     for k in (4, 10, 20, 30):
         a = _paper_margins(_with(base, 10, comm={"n_users": k, "noise_var_a2": ref}), 10, min(n_tasks, 3), seed)
@@ -339,6 +389,25 @@ def markdown(results: list[dict[str, Any]], paper: dict[str, Any] | None, meta: 
             for k, v in paper["k_sweep"].items():
                 lines.append(f"| {k} | {np.nanmedian(np.array(v['margin_ref_db'], float)):.1f} | "
                              f"{v['growth_db']:.1f} |")
+        if paper.get("two_point_margins"):
+            cmd = meta.get("paper_check_command")
+            lines += ["", (f"Command: `{cmd}`, {meta.get('paper_check_date')}, "
+                           f"{len(next(iter(paper['two_point_margins'].values()))['best_db'])} tasks "
+                           f"(seed {meta['seed']}). ") if cmd else "",
+                      f"Checked at the better of two hover candidates per task, at the chosen sigma^2 = "
+                      f"{paper['chosen_noise_a2']:g} A^2: the oracle's search (it minimises the nominal transmit "
+                      "power and can end low, where the robust margin is poor) and greedy's hover point "
+                      "(above the centroid, every user inside 90 % of the field of view) with greedy's LED set "
+                      "and SIC order, the precoder solved by the SOCP. Headroom = the 10th percentile of the "
+                      "best margins: how far the noise could rise with 90 % of the tasks still robustly "
+                      "feasible.", "",
+                      "| N | median margin, oracle's point [dB] | median margin, greedy's point [dB] | "
+                      "feasible (best point) | headroom [dB] |", "|---|---|---|---|---|"]
+            for n, m in paper["two_point_margins"].items():
+                lines.append(f"| {n} | {_median(_margins(m['oracle_point_db'])) or float('nan'):.1f} | "
+                             f"{_median(_margins(m['greedy_point_db'])) or float('nan'):.1f} | "
+                             f"{100 * paper['two_point_feasible_fraction'][n]:.0f} % | "
+                             f"{paper['two_point_q10_db'][n]:.1f} |")
         lines.append("")
     lines += [f"![{f}]({f})" for f in files]
     return "\n".join(lines) + "\n"
@@ -352,6 +421,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, default=ROOT / "docs")
     ap.add_argument("--quick", action="store_true", help="3 tasks per configuration (smoke test)")
     ap.add_argument("--skip-paper", action="store_true")
+    ap.add_argument("--paper-check", action="store_true",
+                    help="only the two-hover-point check of the paper profile's noise, added to <out>/feasibility.json")
     ap.add_argument("--replot", action="store_true",
                     help="only redraw the plots and tables from <out>/feasibility.json")
     args = ap.parse_args(argv)
@@ -360,6 +431,20 @@ def main(argv: list[str] | None = None) -> int:
         files = plots(data["physical"], data["paper"], args.out)
         (args.out / "feasibility.md").write_text(markdown(data["physical"], data["paper"], data["meta"], files))
         print(f"redrew {args.out / 'feasibility.md'} and {', '.join(files)}")
+        return 0
+    if args.paper_check:
+        path = args.out / "feasibility.json"
+        data = json.loads(path.read_text())
+        t0 = time.perf_counter()
+        data["paper"].update(paper_check_two_points(profile("paper").comm.noise_var_a2, args.paper_tasks, args.seed,
+                                                    lambda msg: print(f"[{time.perf_counter() - t0:6.0f} s] {msg}", flush=True)))
+        data["meta"]["paper_check_command"] = "python benchmarks/feasibility.py " + " ".join(
+            argv if argv is not None else sys.argv[1:])
+        data["meta"]["paper_check_date"] = datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC")
+        path.write_text(json.dumps(data, indent=1))
+        files = plots(data["physical"], data["paper"], args.out)
+        (args.out / "feasibility.md").write_text(markdown(data["physical"], data["paper"], data["meta"], files))
+        print(f"wrote {args.out / 'feasibility.md'}")
         return 0
     if args.tasks < 1 or args.paper_tasks < 1:
         ap.error("--tasks and --paper-tasks must be >= 1")
