@@ -6,14 +6,16 @@ the stream no training run draws) with a fixed CSI seed in the batched float32 e
 feasible-slot fraction recorded when the model was committed (RECORDED, printed by
 ``python tests/vlc/alloc/test_models.py``) must be met within TOLERANCE: the run is
 deterministic, so only a change of the env, the physics or the model moves it. TOLERANCE is
-3 of the 180 slots, 1.5 times the largest deviation from the recorded value measured for the
-eight default models when the numeric path is changed (the float64 per-slot ``decide()`` path
-of vlc.experiments.evaluate instead of the float32 batched one) or the CSI draws are (seeds
-6-9 instead of 5): at most 2 slots, at N = 1 (measured for the models committed on
-2026-12-15); a regression that costs more than 3 slots of 180 fails. The paper-profile
-models serve no slot feasibly (docs/allocators.md), so for them the check is that they load
-and still serve none. A change to the physics or the env that is intended means
-re-recording, and usually retraining.
+1.5 times the largest deviation from the recorded value measured for the twelve default
+models when the numeric path is changed (the float64 per-slot ``decide()`` path of
+vlc.experiments.evaluate instead of the float32 batched one) or the CSI draws are (seeds
+6-9 instead of 5), per profile (measured for the models committed on 2026-12-15, the
+common-beam action): physical at most 2 slots of 180 (N = 1), so 3; paper at most 6 (N = 10,
+where a third of the slots sit at the edge of feasibility), so 9. The paper profile's
+N = 1 models, like every allocator there, serve no slot (one LED cannot carry 30 users'
+SIC ladder, docs/model.md), so for them the check is mostly that they load and fly.
+A change to the physics or the env that is intended means re-recording, and usually
+retraining.
 
 The N = 10 physical model is also held to the product goal on the same tasks, measured
 live: at least greedy's feasible fraction minus 0.02 and a lower mean total power.
@@ -30,17 +32,21 @@ from vlc.alloc.train import heldout_tasks
 from vlc.params import profile
 
 N_TASKS, CSI_SEED = 3, 5
-TOLERANCE = 3 / 180
+TOLERANCE = {"physical": 3 / 180, "paper": 9 / 180}
 # feasible-slot fraction on the 3 tasks, recorded at commit (see the module docstring)
 RECORDED: dict[tuple[str, str, int], float] = {
-    ("meta-sac", "physical", 1): 0.7056,
-    ("meta-sac", "physical", 10): 0.8556,
-    ("meta-sac", "physical", 20): 0.8667,
-    ("meta-sac", "paper", 10): 0.0000,
-    ("sac", "physical", 1): 0.7167,
-    ("sac", "physical", 10): 0.8556,
-    ("sac", "physical", 20): 0.8667,
-    ("sac", "paper", 10): 0.0000,
+    ("meta-sac", "physical", 1): 0.7000,
+    ("meta-sac", "physical", 10): 0.8500,
+    ("meta-sac", "physical", 20): 0.8833,
+    ("meta-sac", "paper", 1): 0.0000,
+    ("meta-sac", "paper", 10): 0.4111,
+    ("meta-sac", "paper", 20): 0.8278,
+    ("sac", "physical", 1): 0.7111,
+    ("sac", "physical", 10): 0.8500,
+    ("sac", "physical", 20): 0.8833,
+    ("sac", "paper", 1): 0.0000,
+    ("sac", "paper", 10): 0.4111,
+    ("sac", "paper", 20): 0.8833,
 }
 
 
@@ -59,7 +65,7 @@ def measure(algo: str, prof: str, n: int) -> dict[str, float]:
 def test_committed_model_reaches_recorded_feasibility(key):
     algo, prof, n = key
     got = measure(algo, prof, n)["feasible"]
-    assert got == pytest.approx(RECORDED[key], abs=TOLERANCE), (key, got)
+    assert got == pytest.approx(RECORDED[key], abs=TOLERANCE[prof]), (key, got)
 
 
 def test_default_model_meets_greedy_on_fixed_tasks():
@@ -77,7 +83,7 @@ def test_default_model_meets_greedy_on_fixed_tasks():
 
 if __name__ == "__main__":  # print the numbers to record
     for a in ("meta-sac", "sac"):
-        for prof, ns in (("physical", (1, 10, 20)), ("paper", (10,))):
+        for prof, ns in (("physical", (1, 10, 20)), ("paper", (1, 10, 20))):
             for n in ns:
                 try:
                     print(f'    ("{a}", "{prof}", {n}): {measure(a, prof, n)["feasible"]:.4f},')
