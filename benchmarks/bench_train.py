@@ -236,7 +236,7 @@ def adaptation(args: argparse.Namespace) -> None:
                     res.setdefault(algo, {}).setdefault(k, {}).setdefault(seed, []).append(v["feasible"])
                     res[algo].setdefault(-k - 1, {}).setdefault(seed, []).append(v["return"])
             print(f"{algo} seed {seed} done ({time.perf_counter() - t0:.0f} s)", flush=True)
-    from vlc.experiments.stats import mean_ci
+    from vlc.experiments.stats import hierarchical_ci
 
     lines = ["# Meta-adaptation on unseen tasks (the paper's protocol)", "",
              f"Command: `python benchmarks/bench_train.py adapt --n {args.n} --tasks {args.tasks} --ks "
@@ -245,7 +245,9 @@ def adaptation(args: argparse.Namespace) -> None:
              "algorithm. Per task: D_ada = 4 missions flown by the model before any update, then k inner updates "
              "(SGD at the model's inner_lr, clip, support batches of 32) from the model, then one mission with "
              "the deterministic adapted policy. SAC gets exactly the same k updates (fine-tuned). Mean over "
-             "seeds x tasks with a 95 % interval (t, over the n = seeds x tasks missions).", "",
+             "training seeds of the per-seed task means, with a 95 % interval over seeds and tasks "
+             "(`vlc.experiments.stats.hierarchical_ci`: with 3 seeds the Student-t interval over the 3 seed "
+             "means); n = seeds x tasks missions.", "",
              "| k | Meta-SAC feasible | SAC fine-tuned feasible | Meta-SAC return | SAC fine-tuned return |",
              "|---:|---|---|---|---|"]
     FIG.mkdir(parents=True, exist_ok=True)
@@ -254,8 +256,7 @@ def adaptation(args: argparse.Namespace) -> None:
     for algo in res:
         ys, lo, hi = [], [], []
         for k in ks:
-            v = [x for s in res[algo][k].values() for x in s]
-            ci = mean_ci(v)
+            ci = hierarchical_ci(list(res[algo][k].values()))
             ys.append(ci.mean)
             lo.append(ci.low)
             hi.append(ci.high)
@@ -267,10 +268,11 @@ def adaptation(args: argparse.Namespace) -> None:
         cells = []
         for metric_key in (k, -k - 1):
             for algo in ("meta-sac", "sac"):
-                v = [x for s in res.get(algo, {}).get(metric_key, {}).values() for x in s]
-                if v:
-                    c = mean_ci(v)
-                    cells.append(f"{c.mean:.3f} [{c.low:.3f}, {c.high:.3f}] (n = {len(v)})")
+                groups = list(res.get(algo, {}).get(metric_key, {}).values())
+                if groups:
+                    c = hierarchical_ci(groups)
+                    cells.append(f"{c.mean:.3f} [{c.low:.3f}, {c.high:.3f}] "
+                                 f"({len(groups)} seeds, n = {sum(map(len, groups))})")
                 else:
                     cells.append("-")
         lines.append(f"| {k} | " + " | ".join(cells) + " |")
