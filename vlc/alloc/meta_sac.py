@@ -351,10 +351,16 @@ def adapt(agent: SACAgent, task: Task, params: SystemParams, ks: tuple[int, ...]
     then for each k in ``ks`` run k inner updates from ``agent`` (:func:`inner_adapt`) and
     fly the task once with the deterministic adapted policy (CSI seed apart from the data's).
     Returns ``{k: {"return", "feasible", "power_w", "ee"}}``."""
-    data = adaptation_data(agent, task, params, missions=missions, action_mode=cfg.action_mode, seed=seed)
+    # the stochastic policy's and the critic targets' draws come from torch's global generator:
+    # seeded here (and restored after), so a run is repeatable and every k starts alike
+    with torch.random.fork_rng():
+        torch.manual_seed(seed)
+        data = adaptation_data(agent, task, params, missions=missions, action_mode=cfg.action_mode, seed=seed)
     out: dict[int, dict[str, float]] = {}
     for k in ks:
-        a = inner_adapt(agent, data, k, cfg, seed=seed + 1)
+        with torch.random.fork_rng():
+            torch.manual_seed(seed + 1)
+            a = inner_adapt(agent, data, k, cfg, seed=seed + 1)
         ev = evaluate_on_tasks(a.actor, params, [task], cfg.action_mode, seed=seed + 99)
         out[int(k)] = {n: float(v[0]) for n, v in ev.items()}
     return out

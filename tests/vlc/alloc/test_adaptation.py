@@ -95,3 +95,17 @@ def test_protocol_returns_every_k_with_finite_metrics(setup, params):
     assert set(out) == {0, 1}
     for v in out.values():
         assert 0.0 <= v["feasible"] <= 1.0 and math.isfinite(v["return"]) and v["power_w"] > 0
+
+
+def test_protocol_is_repeatable_and_leaves_the_global_generator_alone(setup, params):
+    """The stochastic policy and the critic targets draw from torch's global generator; the
+    protocol seeds it from ``seed`` and restores it, so the same call gives the same numbers
+    (before, two runs of the adaptation benchmark differed at k = 5)."""
+    _pol, agent, task, _data, cfg = setup
+    torch.manual_seed(123)
+    before = torch.random.get_rng_state()
+    a = adapt(agent, task, params, (0, 3), cfg, missions=2, seed=7)
+    assert torch.equal(torch.random.get_rng_state(), before)
+    torch.manual_seed(999)  # a different global state must not matter
+    b = adapt(agent, task, params, (0, 3), cfg, missions=2, seed=7)
+    assert a == b
