@@ -18,8 +18,10 @@ Slot ``l`` (``slots_left = L - l``):
 2. It acts with a vector in ``[-1, 1]^D`` (:func:`decode_action`): LED scores ``[N]``
    (the top ``N_a`` glow, the others are off), a wished velocity ``[3]`` (scaled to
    V_max), then either the full precoder ``[N*K]`` (``action_mode="full"``, the paper's
-   W, each LED row scaled into C3) or per-user powers ``[K]`` on matched-filter beams
-   (``action_mode="structured"``, DESIGN 4's structured variant).
+   W, each LED row scaled into C3), per-user powers ``[K]`` on matched-filter beams
+   (``action_mode="structured"``, DESIGN 4's structured variant) or per-user SINR margins
+   ``[K]`` on greedy's common beam with admission, the LED scores then residuals on
+   greedy's LED votes (``action_mode="common-beam"``, the committed models'; vlc/env/beam.py).
 3. The wished velocity is projected (:func:`project_velocity`) onto what the trajectory
    constraints allow: |v| <= V_max (C7), |v - v(l-1)| <= a_max tau (C6), the box with the
    planner's margin (C5, braking in time) and "still able to get home in the slots
