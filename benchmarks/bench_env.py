@@ -46,7 +46,7 @@ def main() -> None:
     ap.add_argument("--leds", type=int, default=20)
     ap.add_argument("--users", type=int, default=30)
     ap.add_argument("--batches", type=int, nargs="+", default=[256, 1024, 4096])
-    ap.add_argument("--modes", nargs="+", default=["full", "structured"])
+    ap.add_argument("--modes", nargs="+", default=["full", "structured", "common-beam"])
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--slots", type=int, default=20, help="slots per timed run (<= L)")
     ap.add_argument("--threads", type=int, default=1)
