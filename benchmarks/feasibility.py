@@ -130,13 +130,15 @@ def _median(x: np.ndarray) -> float | None:
 def _paper_margins(p: SystemParams, n: int, n_tasks: int, seed: int) -> list[float]:
     """Robust noise margins [dB] of the paper profile at the oracle's best hover points."""
     rng = np.random.default_rng(seed)
-    out = []
-    for _ in range(n_tasks):
-        task = sample_task(rng, p)
-        hv = search_hover(task.user_pos0_m, p, grid_xy=3, grid_z=3, refine_iters=8)
-        h = los_gain(hv.position_m, task.user_pos0_m, led_directions(n, p.optics.led_tilt_deg), p.optics)
-        out.append(noise_margin_db(h, hv.result.led_mask, hv.result.order, p, robust=True))
-    return out
+    dirs = led_directions(n, p.optics.led_tilt_deg)
+    return [_oracle_point_margin(sample_task(rng, p).user_pos0_m, p, dirs) for _ in range(n_tasks)]
+
+
+def _oracle_point_margin(users: np.ndarray, p: SystemParams, dirs: np.ndarray) -> float:
+    """Robust noise margin [dB] at the oracle's hover search's position, LED set and order."""
+    hv = search_hover(users, p, grid_xy=3, grid_z=3, refine_iters=8)
+    h = los_gain(hv.position_m, users, dirs, p.optics)
+    return float(noise_margin_db(h, hv.result.led_mask, hv.result.order, p, robust=True))
 
 
 def _paper_margins_two_points(p: SystemParams, n: int, n_tasks: int, seed: int) -> dict[str, list[float]]:
@@ -154,9 +156,7 @@ def _paper_margins_two_points(p: SystemParams, n: int, n_tasks: int, seed: int) 
     oracle, at_greedy = [], []
     for _ in range(n_tasks):
         task = sample_task(rng, p)
-        hv = search_hover(task.user_pos0_m, p, grid_xy=3, grid_z=3, refine_iters=8)
-        h = los_gain(hv.position_m, task.user_pos0_m, dirs, p.optics)
-        oracle.append(noise_margin_db(h, hv.result.led_mask, hv.result.order, p, robust=True))
+        oracle.append(_oracle_point_margin(task.user_pos0_m, p, dirs))
         q = hover_point(task.user_pos0_m, p)
         hg = los_gain(q, task.user_pos0_m, dirs, p.optics)
         a = greedy.decide(Observation(csi_hat=hg, uav_pos_m=q, uav_vel_m_s=np.zeros(3), slots_left=p.flight.n_slots,

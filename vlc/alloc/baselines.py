@@ -54,7 +54,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from vlc.alloc.types import Allocation, Observation
-from vlc.env.beam import BeamLimits, common_beam_np
+from vlc.env.beam import BeamLimits, common_beam_np, led_votes_np
 from vlc.noma import sinr_target
 from vlc.params import SystemParams
 
@@ -166,21 +166,19 @@ class GreedyAllocator:
     def decide(self, observation: Observation) -> Allocation:
         obs = observation
         p = self.params
-        h = np.nan_to_num(np.asarray(obs.csi_hat, dtype=float), nan=0.0, posinf=0.0, neginf=0.0)
-        h = np.maximum(h, 0.0)  # [K, N]; a negative estimate carries no usable gain
+        h = np.asarray(obs.csi_hat, dtype=float)  # [K, N]; non-finite, negative entries count as 0
         n_users, n_leds = h.shape
         dim = self._dimming.get(n_leds)
 
         # 2. LED selection by per-user normalised votes.
-        row = h.sum(axis=1, keepdims=True)
-        votes = (h / np.maximum(row, _EPS)).sum(axis=0)  # [N]
+        votes = led_votes_np(h)  # [N]
         active = np.argsort(-votes, kind="stable")[: dim.n_active]
         mask = np.zeros(n_leds, dtype=bool)
         mask[active] = True
 
         # 3-4. Common beam over the active LEDs, strongest-first split with admission
         # (vlc/env/beam.py, shared with the learned policies' common-beam action).
-        precoder, order = common_beam_np(h, mask, np.full(n_users, self._gamma), dim.beam)
+        precoder, order = common_beam_np(h, mask, np.full(n_users, self._gamma), dim.beam, votes)
 
         # 5. Velocity.
         if _must_go_home(obs, p):

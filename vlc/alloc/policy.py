@@ -188,7 +188,7 @@ def _np_decode(raw: np.ndarray, h_hat: np.ndarray, c: EnvConstants, action_mode:
     raw = np.clip(raw, -1.0, 1.0)
     n, k = c.n_leds, c.n_users
     vmax = c.params.flight.v_max_m_s
-    scores = raw[:n]
+    scores, votes = raw[:n], None
     if action_mode == "common-beam":  # residuals on greedy's votes (vlc/env/beam.py)
         votes = led_votes_np(h_hat)
         scores = scores + votes / max(float(votes.max()), 1e-300)
@@ -203,7 +203,7 @@ def _np_decode(raw: np.ndarray, h_hat: np.ndarray, c: EnvConstants, action_mode:
         w = c.swing_a * a / np.maximum(np.abs(a).sum(-1, keepdims=True), 1.0)
         return w * mask[:, None], mask, v, None
     if action_mode == "common-beam":
-        w, order = common_beam_np(h_hat, mask, c.sinr_min * margin_factor(np.asarray(rest, float)), c.beam)
+        w, order = common_beam_np(h_hat, mask, c.sinr_min * margin_factor(np.asarray(rest, float)), c.beam, votes)
         return w * mask[:, None], mask, v, order
     hm = h_hat * mask[None, :]
     beams = np.maximum(hm.T, 0.0)

@@ -54,9 +54,10 @@ class BeamLimits:
 
     @classmethod
     def from_params(cls, params: Any, n_active: int, i_dc_a: float, swing_a: float) -> BeamLimits:
+        from vlc.power import circuit_power_w
+
         led, comm, o = params.led, params.comm, params.optics
-        p_fixed = (led.v_led_v * led.phi_conv * n_active * i_dc_a + comm.p_cir_fixed_w
-                   + comm.p_cir_per_led_w * n_active)
+        p_fixed = led.v_led_v * led.phi_conv * n_active * i_dc_a + circuit_power_w(n_active, comm)
         noise = comm.noise_var_a2 / (o.responsivity_a_per_w * o.eo_efficiency_w_per_a) ** 2
         return cls(noise_robust_a2=float(noise * (1.0 + o.csi_error_rel) ** 2), swing_a=float(swing_a),
                    headroom_w=float(max(comm.p_max_w - p_fixed, 0.0)), w_per_amp=float(led.v_led_v * led.zeta_amp))
@@ -77,13 +78,15 @@ def led_votes_torch(h_hat: Any) -> Any:
     return (h / h.sum(-1, keepdim=True).clamp_min(torch.finfo(h.dtype).tiny)).sum(1)
 
 
-def common_beam_np(h_hat: np.ndarray, mask: np.ndarray, gamma: np.ndarray, lim: BeamLimits
-                   ) -> tuple[np.ndarray, np.ndarray]:
+def common_beam_np(h_hat: np.ndarray, mask: np.ndarray, gamma: np.ndarray, lim: BeamLimits,
+                   votes: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Precoder W [N, K] A and SIC order [K] for one slot: estimates h_hat [K, N], active
-    LEDs ``mask`` [N] bool, per-user target SINRs ``gamma`` [K]."""
+    LEDs ``mask`` [N] bool, per-user target SINRs ``gamma`` [K]; ``votes`` [N] when the
+    caller has them already (:func:`led_votes_np` of h_hat)."""
     h = np.maximum(np.nan_to_num(np.asarray(h_hat, float), nan=0.0, posinf=0.0, neginf=0.0), 0.0)
     n_users, n_leds = h.shape
-    votes = led_votes_np(h)
+    if votes is None:
+        votes = led_votes_np(h)
     mask = np.asarray(mask, bool)
     rank = np.argsort(np.where(mask, -votes, np.inf), kind="stable")[: int(mask.sum())]
     n_cand = len(rank)
@@ -118,16 +121,18 @@ def common_beam_np(h_hat: np.ndarray, mask: np.ndarray, gamma: np.ndarray, lim: 
     return np.outer(beams[best], amp), order_desc[::-1, best].astype(np.int64)
 
 
-def common_beam_torch(h_hat: Any, mask: Any, gamma: Any, lim: BeamLimits, n_active: int) -> tuple[Any, Any]:
+def common_beam_torch(h_hat: Any, mask: Any, gamma: Any, lim: BeamLimits, n_active: int,
+                      votes: Any = None) -> tuple[Any, Any]:
     """Batched :func:`common_beam_np`: h_hat [B, K, N], mask [B, N] 0/1 with ``n_active``
-    ones, gamma [B, K] -> (W [B, N, K], SIC order [B, K])."""
+    ones, gamma [B, K], optionally the votes [B, N] -> (W [B, N, K], SIC order [B, K])."""
     import torch
 
     h = torch.nan_to_num(h_hat, nan=0.0, posinf=0.0, neginf=0.0).clamp_min(0.0)
     b, k, n = h.shape
     dt = h.dtype
     eps = torch.finfo(dt).tiny  # 1e-300 is 0 in float32
-    votes = led_votes_torch(h)  # [B, N]
+    if votes is None:
+        votes = led_votes_torch(h)  # [B, N]
     on = mask > 0.5
     key = torch.where(on, -votes, torch.full_like(votes, float("inf")))
     rank = torch.argsort(key, dim=-1, stable=True)  # active LEDs first, best vote first

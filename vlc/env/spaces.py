@@ -171,6 +171,7 @@ def decode_action(raw: torch.Tensor, h_hat: torch.Tensor, c: EnvConstants,
     b = raw.shape[0]
     n, k = c.n_leds, c.n_users
     scores = raw[:, :n]
+    votes = None
     if action_mode == "common-beam":  # residuals on greedy's votes (vlc/env/beam.py)
         votes = led_votes_torch(h_hat.to(raw.dtype))
         scores = scores + votes / votes.amax(-1, keepdim=True).clamp_min(torch.finfo(raw.dtype).tiny)
@@ -186,7 +187,8 @@ def decode_action(raw: torch.Tensor, h_hat: torch.Tensor, c: EnvConstants,
         w = c.swing_a * a / a.abs().sum(-1, keepdim=True).clamp_min(1.0)
         return w * mask[:, :, None], mask, v, None
     if action_mode == "common-beam":
-        w, order = common_beam_torch(h_hat.to(raw.dtype), mask, c.sinr_min * margin_factor(rest), c.beam, c.n_active)
+        w, order = common_beam_torch(h_hat.to(raw.dtype), mask, c.sinr_min * margin_factor(rest), c.beam, c.n_active,
+                                     votes)
         return w * mask[:, :, None], mask, v, order
     if action_mode != "structured":
         _check_mode(action_mode)
