@@ -6,7 +6,7 @@ tested reference implementation (clipped surrogate, GAE, value clipping off, adv
 normalisation); we only supply the environment and the decoding of its action into an
 :class:`~vlc.alloc.types.Allocation`. Everything the learned allocators see and do is the
 same: observation :func:`vlc.env.encode_observation`, action :func:`vlc.env.decode_action`
-(``action_mode`` as for the committed SAC models, default ``"structured"``), reward (erratum E2), the velocity
+(``action_mode`` as for the committed SAC models, default ``"common-beam"``), reward (erratum E2), the velocity
 projection and the scoring by :func:`vlc.system.evaluate_slot`.
 
 Training runs on :class:`BatchedVecEnv`, an SB3 ``VecEnv`` over
@@ -16,8 +16,12 @@ generator and ``PPO(seed=...)`` seeds the global generators; :func:`train_ppo` s
 restores the global numpy/torch/random states around training so callers are unaffected.
 
 Files: ``<name>.zip`` (SB3's format) and ``<name>.json`` beside it (profile, N, K, action
-mode, the parameters, the training history with the mean P_tot per episode batch).
-Committed models follow ``vlc/models/ppo_<profile>_n<N>_k<K>.zip``.
+mode, the parameters, the training history with the mean P_tot per episode batch, the
+held-out and validation returns of the trained policy). Committed models: one file per
+training seed, ``vlc/models/ppo_<profile>_n<N>_k<K>_s<seed>.zip``, and the default
+``ppo_<profile>_n<N>_k<K>.zip``, a copy of the seed with the best validation return (as for
+SAC; ``python benchmarks/bench_train.py models``). A run's budget is wall time
+(``time_limit_s``), like the SAC runs' ``--time-limit``.
 """
 
 from __future__ import annotations
@@ -55,13 +59,15 @@ class PPOConfig:
     clip_range: float = 0.2
     ent_coef: float = 0.0
     hidden: tuple[int, ...] = (64, 64)  # SB3's default MlpPolicy for PPO
-    action_mode: str = "structured"  # as the committed SAC / Meta-SAC models (uav-vlc train's default)
+    action_mode: str = "common-beam"  # as the committed SAC / Meta-SAC models
 
     def __post_init__(self) -> None:
+        from vlc.env.spaces import ACTION_MODES
+
         if self.n_envs < 1 or self.n_steps < 2 or self.batch_size < 2:
             raise ValueError(f"PPOConfig sizes must be positive, got {self}")
-        if self.action_mode not in ("full", "structured"):
-            raise ValueError(f"PPOConfig.action_mode must be 'full' or 'structured', got {self.action_mode!r}")
+        if self.action_mode not in ACTION_MODES:
+            raise ValueError(f"PPOConfig.action_mode must be one of {ACTION_MODES}, got {self.action_mode!r}")
 
 
 def committed_path(params: SystemParams) -> Path:
@@ -187,7 +193,8 @@ class PPOAllocator:
         if n_obs != observation_dim(params):
             raise ValueError(f"PPO model expects {n_obs} inputs; params give K={self._c.n_users}, "
                              f"N={self._c.n_leds} ({observation_dim(params)} inputs)")
-        modes = [m for m in ("structured", "full") if action_dim(params, m) == n_act]  # type: ignore[arg-type]
+        # structured and common-beam have the same size: the file's metadata names the mode
+        modes = [m for m in ("structured", "full", "common-beam") if action_dim(params, m) == n_act]  # type: ignore[arg-type]
         if action_mode is None:
             if not modes:
                 raise ValueError(f"PPO model has {n_act} actions, which fits no action mode for these params")
@@ -208,16 +215,51 @@ class PPOAllocator:
                                       self.action_mode, source=self.name)  # type: ignore[arg-type]
 
 
+class _MeanActor:
+    """The deterministic PPO policy as ``act_mean(obs [B, O]) -> actions [B, D]`` (what
+    :func:`vlc.alloc.meta_sac.evaluate_on_tasks` flies), observations clipped as in training."""
+
+    def __init__(self, model: Any) -> None:
+        self.model = model
+
+    def act_mean(self, obs: Any) -> Any:
+        import torch
+
+        x = np.clip(obs.numpy(), -5.0, 5.0).astype(np.float32)
+        with torch.no_grad():
+            action, _ = self.model.predict(x, deterministic=True)
+        return torch.as_tensor(np.asarray(action, dtype=np.float32))
+
+
+def policy_scores(model: Any, params: SystemParams, action_mode: str) -> dict[str, float]:
+    """The deterministic policy on the held-out tasks of ``uav-vlc train`` (32, slot means:
+    return, feasible, power_w, ee) and its return on the validation tasks (``val_return``, 16):
+    the numbers vlc/models/README.md records for every SAC file, so PPO's rows compare."""
+    from vlc.alloc.meta_sac import evaluate_on_tasks
+    from vlc.alloc.train import EVAL_SEED, VAL_SEED, heldout_tasks, validation_tasks
+
+    actor: Any = _MeanActor(model)
+    ev = evaluate_on_tasks(actor, params, heldout_tasks(params, 32), action_mode, seed=EVAL_SEED)
+    val = evaluate_on_tasks(actor, params, validation_tasks(params, 16), action_mode, seed=VAL_SEED)
+    return {**{k: float(v.mean()) for k, v in ev.items()}, "val_return": float(val["return"].mean())}
+
+
 def train_ppo(params: SystemParams, total_steps: int, *, seed: int = 0, cfg: PPOConfig | None = None,
               out_path: str | Path | None = None,
               on_progress: Callable[[int, int], None] | None = None,
-              command: str = "") -> tuple[PPOAllocator, list[dict[str, float]]]:
-    """Train PPO for ``total_steps`` environment transitions (slots summed over envs).
+              command: str = "", time_limit_s: float | None = None,
+              clock: Callable[[], float] | None = None) -> tuple[PPOAllocator, list[dict[str, float]]]:
+    """Train PPO for ``total_steps`` environment transitions (slots summed over envs), or
+    until ``time_limit_s`` of ``clock`` time (default ``time.perf_counter``) have passed,
+    checked after every transition batch (the budget of the committed models: wall time).
 
     Returns the allocator and the history (one entry per batch of n_envs episodes:
     ``episodes``, mean ``p_tot_w`` per slot, mean ``return``, ``feasible`` slot fraction).
-    With ``out_path`` the model is saved as ``<out_path>.zip`` + ``.json``.
+    With ``out_path`` the model is saved as ``<out_path>.zip`` + ``.json`` (with the steps
+    done, the wall time and :func:`policy_scores`).
     """
+    import time
+
     import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.callbacks import BaseCallback
@@ -227,6 +269,8 @@ def train_ppo(params: SystemParams, total_steps: int, *, seed: int = 0, cfg: PPO
     if total_steps < rollout:
         raise ValueError(f"total_steps={total_steps} is below one rollout ({rollout})")
     torch.set_num_threads(1)
+    tick = clock or time.perf_counter
+    t0 = tick()
     with _isolated_global_rng():
         env = _vec_env_class()(params, cfg.n_envs, cfg.action_mode, seed)
         model = PPO("MlpPolicy", env, n_steps=cfg.n_steps, batch_size=cfg.batch_size,
@@ -238,20 +282,24 @@ def train_ppo(params: SystemParams, total_steps: int, *, seed: int = 0, cfg: PPO
             def _on_step(self) -> bool:
                 if on_progress is not None and self.num_timesteps % rollout == 0:
                     on_progress(int(self.num_timesteps), int(total_steps))
-                return True
+                return time_limit_s is None or tick() - t0 < time_limit_s
 
         model.learn(total_timesteps=int(total_steps), callback=_Progress())
+        steps_done = int(model.num_timesteps)
+        wall = tick() - t0
+        scores = policy_scores(model, params, cfg.action_mode) if out_path is not None else None
     history = list(env.history)
     alloc = PPOAllocator(model, params, cfg.action_mode)
     if out_path is not None:
-        save_ppo(alloc, out_path, history=history, cfg=cfg, seed=seed, total_steps=total_steps,
-                 command=command)
+        save_ppo(alloc, out_path, history=history, cfg=cfg, seed=seed, total_steps=steps_done,
+                 command=command, extra={"wall_s": round(wall, 1), "time_limit_s": time_limit_s,
+                                         "eval": scores})
     return alloc, history
 
 
 def save_ppo(alloc: PPOAllocator, path: str | Path, *, history: list[dict[str, float]] | None = None,
              cfg: PPOConfig | None = None, seed: int | None = None, total_steps: int | None = None,
-             command: str = "") -> Path:
+             command: str = "", extra: dict[str, Any] | None = None) -> Path:
     """Write ``<path>.zip`` (SB3) and ``<path>.json`` (metadata, history); returns the zip path."""
     p = Path(path)
     base = p.with_suffix("") if p.suffix == ".zip" else p
@@ -262,7 +310,7 @@ def save_ppo(alloc: PPOAllocator, path: str | Path, *, history: list[dict[str, f
         "n_leds": alloc.params.led.n_leds, "n_users": alloc.params.comm.n_users,
         "action_mode": alloc.action_mode, "seed": seed, "total_steps": total_steps,
         "config": asdict(cfg) if cfg else None, "params": alloc.params.to_dict(),
-        "command": command, "history": history or [],
+        "command": command, **(extra or {}), "history": history or [],
     }
     base.with_suffix(".json").write_text(json.dumps(meta, indent=1))
     return base.with_suffix(".zip")
@@ -310,6 +358,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--steps", type=int, default=100_000)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", type=Path, default=None)
+    ap.add_argument("--time-limit", type=float, default=None, help="stop after this many seconds of wall time")
+    ap.add_argument("--action-mode", default=PPOConfig.action_mode, help="full | structured | common-beam")
     args = ap.parse_args(argv)
     try:
         params = profile(args.profile)
@@ -317,6 +367,7 @@ def main(argv: list[str] | None = None) -> int:
             params = params.with_(led={"n_leds": args.leds})
         if args.users is not None:
             params = params.with_(comm={"n_users": args.users})
+        cfg = PPOConfig(action_mode=args.action_mode)
     except ValueError as exc:
         print(f"ppo: {exc}", file=sys.stderr)
         return 2
@@ -327,7 +378,8 @@ def main(argv: list[str] | None = None) -> int:
         bar.update(done - bar.n)
 
     command = "python -m vlc.alloc.ppo " + " ".join(sys.argv[1:] if argv is None else argv)
-    train_ppo(params, args.steps, seed=args.seed, out_path=out, on_progress=progress, command=command)
+    train_ppo(params, args.steps, seed=args.seed, cfg=cfg, out_path=out, on_progress=progress, command=command,
+              time_limit_s=args.time_limit)
     bar.close()
     print(f"wrote {out.with_suffix('.zip')} and {out.with_suffix('.json')}")
     return 0

@@ -43,7 +43,7 @@ def test_history_records_episodes_and_power(trained):
 def test_save_load_round_trip_gives_the_same_decisions(trained):
     p, out, alloc, _ = trained
     loaded = load_ppo(out.with_suffix(".zip"), p)
-    assert loaded.action_mode == alloc.action_mode == "structured"
+    assert loaded.action_mode == alloc.action_mode == "common-beam"  # the committed SAC models' mode
     env = UavVlcEnv(p)
     env.reset(seed=0)
     for _ in range(3):
@@ -63,3 +63,23 @@ def test_wrong_size_and_missing_file_are_clear_errors(trained, tmp_path):
         load_ppo(tmp_path / "nothing.zip", p)
     with pytest.raises(ValueError, match="below one rollout"):
         train_ppo(p, 10, cfg=PPOConfig(n_envs=4, n_steps=32))
+
+
+def test_time_limit_stops_training_at_the_budget(tmp_path):
+    """The budget of the committed PPO models is wall time, like the SAC runs' --time-limit:
+    with a clock that advances 1 s per reading and a 2 s limit, training stops after the
+    first transition batch whose check sees 2 s passed (the start reads the clock once, each
+    check once: the third reading), far below the 100 000 steps asked, and the file records
+    the steps actually done and the held-out scores."""
+    import itertools
+    import json
+
+    p = profile("physical").with_(led={"n_leds": 4})
+    ticks = itertools.count()
+    cfg = PPOConfig(n_envs=4, n_steps=32, batch_size=64, n_epochs=1, hidden=(16, 16))
+    train_ppo(p, 100_000, seed=1, cfg=cfg, out_path=tmp_path / "ppo_t", time_limit_s=2.0,
+              clock=lambda: float(next(ticks)))
+    meta = json.loads((tmp_path / "ppo_t.json").read_text())
+    assert meta["total_steps"] == 2 * cfg.n_envs  # two steps of 4 missions: checks at t = 1, 2
+    assert meta["time_limit_s"] == 2.0 and meta["action_mode"] == "common-beam"
+    assert set(meta["eval"]) == {"return", "feasible", "power_w", "ee", "val_return"}
