@@ -20,10 +20,20 @@ import numpy as np
 
 
 class _LazyTorch:
-    """``torch`` imported on first attribute access (``torch.as_tensor`` etc.)."""
+    """``torch`` imported on first attribute access (``torch.as_tensor`` etc.).
+
+    The first access copies torch's namespace into the instance, so every later
+    ``torch.name`` is a plain attribute lookup that never reaches ``__getattr__``: a call
+    of ``importlib.import_module`` per access made ``torch.compile`` break the graph at
+    every ``torch.`` of the model code (12 breaks in ``evaluate_slot``, compiled no faster
+    than eager; docs/bench-model.md)."""
 
     def __getattr__(self, name: str) -> Any:
-        return getattr(importlib.import_module("torch"), name)
+        if name.startswith("__"):  # copy/pickle probes: not torch's
+            raise AttributeError(name)
+        mod = sys.modules.get("torch") or importlib.import_module("torch")
+        self.__dict__.update(vars(mod))
+        return getattr(mod, name)
 
     def __repr__(self) -> str:
         return "<torch, imported on first use>"
@@ -103,3 +113,25 @@ def tune_allocator_for_batches(threshold_bytes: int = 1 << 30) -> bool:
     m_trim_threshold, m_mmap_threshold = -1, -3
     return bool(mallopt(m_mmap_threshold, int(threshold_bytes))) and bool(
         mallopt(m_trim_threshold, int(threshold_bytes)))
+
+
+def stable_sort(x: Any, descending: bool = False) -> tuple[Any, Any]:
+    """``torch.sort(x, dim=-1, stable=True, descending=descending)`` (values, indices) for a
+    torch tensor ``x``; on CPU float tensors by numpy's stable sort, which takes about 0.6 to
+    0.8 of torch's time on the short rows (4 to 30 values) of the batched environment.
+    Equal values keep their index order (-0.0 equals 0.0); NaN is the largest value, as in
+    torch. Other dtypes and devices: torch's own sort."""
+    t = _torch_module()
+    if x.device.type != "cpu" or x.dim() == 0 or x.shape[-1] <= 1 or x.dtype not in (t.float32, t.float64):
+        return tuple(t.sort(x, dim=-1, stable=True, descending=descending))  # type: ignore[return-value]
+    xn = x.detach().numpy()
+    if descending and bool(np.isnan(xn).any()):  # numpy puts NaN last either way
+        return tuple(t.sort(x, dim=-1, stable=True, descending=True))  # type: ignore[return-value]
+    idx = np.argsort(-xn if descending else xn, axis=-1, kind="stable")
+    return t.from_numpy(np.take_along_axis(xn, idx, axis=-1)), t.from_numpy(idx)
+
+
+def stable_argsort(x: Any, descending: bool = False) -> Any:
+    """The indices of :func:`stable_sort`: ``torch.argsort(x, dim=-1, stable=True,
+    descending=descending)``."""
+    return stable_sort(x, descending)[1]

@@ -114,6 +114,8 @@ def los_gain(uav_pos_m: Any, user_pos_m: Any, led_dirs: Any, optics: OpticsParam
     lit = cos_phi > 0
     if xp is np:
         lam = np.power(np.clip(cos_phi, 0.0, None), m)
+    elif float(torch.tensor(m, dtype=cos_phi.dtype)) == 1.0:  # x ** 1 is x: skip the pow
+        lam = torch.clamp(cos_phi, min=0.0)  # (float32: m = 1 + 2e-16 rounds to 1)
     else:
         lam = torch.clamp(cos_phi, min=0.0) ** m
     h = base[..., None] * lam

@@ -94,18 +94,31 @@ def _check_order(order: Any, k: int) -> None:
 
 def _diag_gain(h: Any, w: Any) -> Any:
     """h_k^T A w_k for every k, [..., K] (without forming the [K, K] matrix)."""
-    if is_torch(h):  # a batched matmul beats the strided elementwise product on CPU
-        return torch.diagonal(h @ w, dim1=-2, dim2=-1)
+    if is_torch(h):  # K N products, where the matrix product would take K K N
+        return (h * w.transpose(-1, -2)).sum(-1)
     return np.einsum("...kn,...nk->...k", h, w)
+
+
+def _stable_positions(key: Any) -> Any:
+    """Decoding position of every user [..., K] (torch): the rank of ``key`` ascending, ties
+    by index, i.e. the inverse of ``argsort(key, stable=True)``, by counting (K^2
+    comparisons, no sort: a CPU sort of short rows costs more)."""
+    k = key.shape[-1]
+    idx = torch.arange(k, device=key.device)
+    lower = key[..., None, :] < key[..., :, None]  # [..., i, j]: key_j < key_i
+    tie = (key[..., None, :] == key[..., :, None]) & (idx[None, :] < idx[:, None])
+    return (lower | tie).sum(-1)
 
 
 def sinr(h_true: Any, precoder_a: Any, led_mask: Any, comm: CommParams, optics: OpticsParams,
          order: Any = None, h_hat: Any = None, *, validate: bool = True) -> Any:
     """Per-user SINR [..., K] (linear), see the module docstring; ``sic_check`` honoured.
 
-    Users are first permuted into decoding order, so that "the streams after user k" is
-    the fixed strict upper triangle of the sorted [K, K] cross-gain matrix; the result is
-    scattered back to user indices.
+    numpy, and torch with ``sic_check``: users are first permuted into decoding order, so
+    that "the streams after user k" is the fixed strict upper triangle of the sorted [K, K]
+    cross-gain matrix; the result is scattered back to user indices. torch without
+    ``sic_check``: the same sums in user index, the streams after user k selected by the
+    users' decoding positions (:func:`_sinr_by_position`; no gather, no sort).
     """
     if validate:
         _validate(h_true, precoder_a, led_mask, "h_true")
@@ -115,9 +128,14 @@ def sinr(h_true: Any, precoder_a: Any, led_mask: Any, comm: CommParams, optics: 
     tm = is_torch(w)
     if not tm:
         h_true = np.asarray(h_true, dtype=float)
+    by_position = tm and not comm.sic_check
+    pos = None
     if order is None:
         g = _diag_gain(h_true if h_hat is None else h_hat, w)
-        order = torch.argsort(g * g, dim=-1, stable=True) if tm else np.argsort(g * g, axis=-1, kind="stable")
+        if by_position:
+            pos = _stable_positions(g * g)
+        else:
+            order = torch.argsort(g * g, dim=-1, stable=True) if tm else np.argsort(g * g, axis=-1, kind="stable")
     else:
         if validate:
             _check_order(order, shape_of(h_true)[-2])
@@ -131,6 +149,11 @@ def sinr(h_true: Any, precoder_a: Any, led_mask: Any, comm: CommParams, optics: 
     amp = math.sqrt(c / comm.noise_var_a2)
     noise = 1.0
     k = shape_of(h_true)[-2]
+    if by_position:
+        if pos is None:  # the inverse permutation of the given order
+            pos = torch.empty_like(order).scatter_(
+                -1, order, torch.arange(k, device=order.device).expand(*order.shape[:-1], k))
+        return _sinr_by_position(h_true, w, amp, pos)
     if tm:
         batch = torch.broadcast_shapes(h_true.shape[:-2], w.shape[:-2], order.shape[:-1])
         hb = h_true.expand(*batch, *h_true.shape[-2:])
@@ -166,6 +189,19 @@ def sinr(h_true: Any, precoder_a: Any, led_mask: Any, comm: CommParams, optics: 
     out = np.empty_like(q_sorted)
     np.put_along_axis(out, ob, q_sorted, axis=-1)
     return out
+
+
+def _sinr_by_position(h_true: Any, w: Any, amp: float, pos: Any) -> Any:
+    """The SINR without ``sic_check`` in user index (torch): with the cross gains
+    S = sqrt(c) h W / sigma [..., K, K] and the decoding position pos_k of every user,
+    SINR_k = S_kk^2 / (sum_{i: pos_i > pos_k} S_ki^2 + 1). The same sums as the sorted form
+    (the strict upper triangle after permuting rows and columns into decoding order), without
+    gathering h and W into that order."""
+    s = h_true @ (w * amp)  # [..., k, i]: stream of user i at user k
+    sq = s * s
+    after = pos[..., None, :] > pos[..., :, None]  # [..., k, i]: stream i decoded after user k
+    interference = torch.where(after, sq, torch.zeros((), dtype=sq.dtype, device=sq.device)).sum(-1)
+    return torch.diagonal(sq, dim1=-2, dim2=-1) / (interference + 1.0)
 
 
 _LOWER_CACHE: dict[tuple[int, str], Any] = {}

@@ -70,11 +70,23 @@ def led_votes_np(h_hat: np.ndarray) -> np.ndarray:
     return (h / np.maximum(h.sum(axis=1, keepdims=True), _EPS)).sum(axis=0)
 
 
-def led_votes_torch(h_hat: Any) -> Any:
-    """Batched :func:`led_votes_np`: h_hat [B, K, N] -> [B, N]."""
+def led_votes_torch(h_hat: Any, *, clean: bool = False) -> Any:
+    """Batched :func:`led_votes_np`: h_hat [B, K, N] -> [B, N] (``clean``: h_hat is already
+    :func:`clean_gains_torch`'s output)."""
+    return _votes_of_clean(h_hat if clean else clean_gains_torch(h_hat))
+
+
+def clean_gains_torch(h_hat: Any) -> Any:
+    """h_hat [B, K, N] with non-finite and negative entries set to 0 (what the votes and the
+    split read)."""
     import torch
 
-    h = torch.nan_to_num(h_hat, nan=0.0, posinf=0.0, neginf=0.0).clamp_min(0.0)
+    return torch.nan_to_num(h_hat, nan=0.0, posinf=0.0, neginf=0.0).clamp_min_(0.0)
+
+
+def _votes_of_clean(h: Any) -> Any:
+    import torch
+
     return (h / h.sum(-1, keepdim=True).clamp_min(torch.finfo(h.dtype).tiny)).sum(1)
 
 
@@ -122,53 +134,75 @@ def common_beam_np(h_hat: np.ndarray, mask: np.ndarray, gamma: np.ndarray, lim: 
 
 
 def common_beam_torch(h_hat: Any, mask: Any, gamma: Any, lim: BeamLimits, n_active: int,
-                      votes: Any = None) -> tuple[Any, Any]:
+                      votes: Any = None, *, clean: bool = False) -> tuple[Any, Any]:
     """Batched :func:`common_beam_np`: h_hat [B, K, N], mask [B, N] 0/1 with ``n_active``
-    ones, gamma [B, K], optionally the votes [B, N] -> (W [B, N, K], SIC order [B, K])."""
+    ones, gamma [B, K], optionally the votes [B, N] -> (W [B, N, K], SIC order [B, K]).
+    ``clean``: h_hat is already :func:`clean_gains_torch`'s output (skips that pass).
+
+    The same rule with less work: candidate j's beam gain is the running sum over the j best
+    voted active LEDs of h_kn v_n, over the top vote (the largest entry of every candidate
+    beam), so no [B, J, N] beams and no matrix product are formed; the users are ranked per
+    candidate once (:func:`vlc._backend.stable_argsort`), and the admission recursion stops
+    once no candidate admits the next user (later users are never admitted)."""
     import torch
 
-    h = torch.nan_to_num(h_hat, nan=0.0, posinf=0.0, neginf=0.0).clamp_min(0.0)
+    from vlc._backend import stable_argsort, stable_sort
+
+    h = h_hat if clean else clean_gains_torch(h_hat)
     b, k, n = h.shape
     dt = h.dtype
     eps = torch.finfo(dt).tiny  # 1e-300 is 0 in float32
     if votes is None:
-        votes = led_votes_torch(h)  # [B, N]
+        votes = _votes_of_clean(h)  # [B, N]
     on = mask > 0.5
-    key = torch.where(on, -votes, torch.full_like(votes, float("inf")))
-    rank = torch.argsort(key, dim=-1, stable=True)  # active LEDs first, best vote first
-    pos = torch.empty_like(rank).scatter_(-1, rank, torch.arange(n).expand(b, n))  # rank of each LED
     n_cand = n_active
-    j = torch.arange(n_cand)
-    inc = (pos[:, None, :] <= j[None, :, None]) & on[:, None, :]  # [B, J, N]
-    beams = torch.where(inc, votes.clamp_min(eps)[:, None, :], torch.zeros((), dtype=dt))
-    beams = beams / beams.amax(-1, keepdim=True).clamp_min(eps)
-    gains = h @ beams.transpose(1, 2)  # [B, K, J]
-    order_desc = torch.argsort(-gains, dim=1, stable=True)
-    g_sorted = torch.take_along_dim(gains, order_desc, 1)
-    gam = torch.take_along_dim(gamma.to(dt)[:, :, None].expand(b, k, n_cand), order_desc, 1)
-    inf = torch.full((), float("inf"), dtype=dt)
-    n_eff = torch.where(g_sorted > 0.0, lim.noise_robust_a2 / g_sorted.clamp_min(eps) ** 2, inf)
-    amp_rows = []
-    acc = torch.zeros(b, n_cand, dtype=dt)
-    for i in range(k):
-        pk2 = gam[:, i] * (acc + n_eff[:, i])
-        amp_rows.append(pk2.sqrt())
-        acc = acc + pk2
-    amp_sorted = torch.stack(amp_rows, 1)  # [B, K, J]
-    l1 = torch.cumsum(amp_sorted, 1)
-    per_amp = lim.w_per_amp * beams.sum(-1)  # [B, J] W per A
+    key = torch.where(on, -votes, torch.full_like(votes, float("inf")))
+    rank = stable_argsort(key)[:, :n_cand]  # [B, J] the active LEDs, best vote first
+    zero = torch.zeros((), dtype=dt)
+    v_r = torch.where(torch.gather(on, 1, rank), torch.gather(votes, 1, rank).clamp_min(eps), zero)
+    v_top = v_r[:, :1].clamp_min(eps)  # [B, 1] the largest entry of every candidate beam
+    # [B, J, K]: candidate j's gain of user k, sum_{i <= j} h_{k, rank_i} v_{rank_i} / v_top
+    h_r = torch.gather(h.transpose(1, 2), 1, rank[:, :, None].expand(b, n_cand, k))
+    gains = torch.cumsum(h_r * v_r[:, :, None], 1) / v_top[:, :, None]
+    per_amp = lim.w_per_amp * (torch.cumsum(v_r, 1) / v_top)  # [B, J] W per A
     limit = (lim.headroom_w / per_amp.clamp_min(eps)).clamp_max(lim.swing_a)  # [B, J]
-    served = (torch.isfinite(l1) & (l1 <= limit[:, None, :])).sum(1)  # [B, J]
-    last = torch.take_along_dim(l1, (served - 1).clamp_min(0)[:, None, :], 1)[:, 0]
-    cost = torch.where(served > 0, per_amp * last, torch.zeros((), dtype=dt))
+    g_sorted, order_desc = stable_sort(gains, descending=True)  # [B, J, K] strongest first
+    gam = gamma.to(dt)
+    inf = torch.full((), float("inf"), dtype=dt)
+    # strongest first: p_i^2 = gamma_i (sum of the stronger p^2 + noise / g_i^2); user i is
+    # admitted while the running sum of amplitudes stays within the limit (C2, C3)
+    acc = torch.zeros(b, n_cand, dtype=dt)
+    l1 = torch.zeros(b, n_cand, dtype=dt)
+    last = torch.zeros(b, n_cand, dtype=dt)
+    served = torch.zeros(b, n_cand, dtype=torch.int64)
+    alive = torch.ones(b, n_cand, dtype=torch.bool)
+    amps = []
+    for i in range(k):
+        idx = order_desc[:, :, i]
+        g_i = g_sorted[:, :, i]
+        n_eff = torch.where(g_i > 0.0, lim.noise_robust_a2 / g_i.clamp_min(eps) ** 2, inf)
+        pk2 = torch.gather(gam, 1, idx) * (acc + n_eff)
+        a_i = pk2.sqrt()
+        amps.append(a_i)
+        acc = acc + pk2
+        l1 = l1 + a_i
+        alive = alive & torch.isfinite(l1) & (l1 <= limit)
+        served += alive
+        last = torch.where(alive, l1, last)
+        if not bool(alive.any()):
+            break  # no candidate admits user i: none admits a weaker one
+    cost = torch.where(served > 0, per_amp * last, zero)
     # most served, then least cost, then the first candidate (np.lexsort's order)
     best_served = served.amax(-1, keepdim=True)
     cost_key = torch.where(served == best_served, cost, inf)
     best = torch.argmin(cost_key, dim=-1)  # first minimum
-    m = torch.take_along_dim(served, best[:, None], 1)[:, 0]  # [B]
-    od = torch.take_along_dim(order_desc, best[:, None, None].expand(b, k, 1), 2)[..., 0]  # [B, K]
-    am = torch.take_along_dim(amp_sorted, best[:, None, None].expand(b, k, 1), 2)[..., 0]
-    am = torch.where(torch.arange(k)[None, :] < m[:, None], am, torch.zeros((), dtype=dt))
-    amp = torch.zeros(b, k, dtype=dt).scatter_(1, od, am)
-    beam = torch.take_along_dim(beams, best[:, None, None].expand(b, 1, n), 1)[:, 0]  # [B, N]
+    m = torch.gather(served, 1, best[:, None])[:, 0]  # [B]
+    od = torch.gather(order_desc, 1, best[:, None, None].expand(b, 1, k))[:, 0]  # [B, K]
+    am = torch.stack(amps, 2)
+    am = torch.gather(am, 1, best[:, None, None].expand(b, 1, am.shape[2]))[:, 0]  # [B, I]
+    am = torch.where(torch.arange(am.shape[1])[None, :] < m[:, None], am, zero)
+    amp = torch.zeros(b, k, dtype=dt).scatter_(1, od[:, :am.shape[1]], am)
+    # the chosen beam: the best + 1 first ranked LEDs, weights v_n / v_top
+    wts = torch.where(torch.arange(n_cand)[None, :] <= best[:, None], v_r / v_top, zero)
+    beam = torch.zeros(b, n, dtype=dt).scatter_(1, rank, wts)
     return beam[:, :, None] * amp[:, None, :], od.flip(1)

@@ -10,11 +10,11 @@ from typing import Literal
 
 import numpy as np
 
-from vlc._backend import torch  # imported on first use: the spaces' sizes need no torch
+from vlc._backend import stable_argsort, torch  # torch imported on first use: the spaces' sizes need no torch
 from vlc.alloc.types import Allocation, Observation
 from vlc.channel import led_directions
 from vlc.dimming import hybrid_dimming, peak_swing_a
-from vlc.env.beam import BeamLimits, common_beam_torch, led_votes_torch, margin_factor
+from vlc.env.beam import BeamLimits, clean_gains_torch, common_beam_torch, led_votes_torch, margin_factor
 from vlc.params import SystemParams
 from vlc.power import propulsion_power_w
 
@@ -171,12 +171,13 @@ def decode_action(raw: torch.Tensor, h_hat: torch.Tensor, c: EnvConstants,
     b = raw.shape[0]
     n, k = c.n_leds, c.n_users
     scores = raw[:, :n]
-    votes = None
+    votes = h_clean = None
     if action_mode == "common-beam":  # residuals on greedy's votes (vlc/env/beam.py)
-        votes = led_votes_torch(h_hat.to(raw.dtype))
+        h_clean = clean_gains_torch(h_hat.to(raw.dtype))
+        votes = led_votes_torch(h_clean, clean=True)
         scores = scores + votes / votes.amax(-1, keepdim=True).clamp_min(torch.finfo(raw.dtype).tiny)
     # stable: ties (an LED no user sees, residual 0) go to the lower index, as numpy's argsort
-    top = torch.argsort(-scores, dim=-1, stable=True)[:, :c.n_active]
+    top = stable_argsort(-scores)[:, :c.n_active]
     mask = torch.zeros(b, n, dtype=raw.dtype).scatter_(-1, top, 1.0)
     v = raw[:, n:n + 3] * c.params.flight.v_max_m_s
     vn = torch.linalg.vector_norm(v, dim=-1, keepdim=True)
@@ -187,8 +188,8 @@ def decode_action(raw: torch.Tensor, h_hat: torch.Tensor, c: EnvConstants,
         w = c.swing_a * a / a.abs().sum(-1, keepdim=True).clamp_min(1.0)
         return w * mask[:, :, None], mask, v, None
     if action_mode == "common-beam":
-        w, order = common_beam_torch(h_hat.to(raw.dtype), mask, c.sinr_min * margin_factor(rest), c.beam, c.n_active,
-                                     votes)
+        w, order = common_beam_torch(h_clean, mask, c.sinr_min * margin_factor(rest), c.beam, c.n_active,
+                                     votes, clean=True)
         return w * mask[:, :, None], mask, v, order
     if action_mode != "structured":
         _check_mode(action_mode)
@@ -198,7 +199,7 @@ def decode_action(raw: torch.Tensor, h_hat: torch.Tensor, c: EnvConstants,
     beams = hm.transpose(1, 2).clamp_min(0.0)  # [B, N, K]
     beams = beams / beams.abs().amax(1, keepdim=True).clamp_min(1e-30)
     g = hm @ beams  # [B, K, K] g[k, i] = h_hat_k^T A b_i
-    order = torch.argsort(torch.diagonal(g, dim1=-2, dim2=-1).abs(), dim=-1, stable=True)  # weak first
+    order = stable_argsort(torch.diagonal(g, dim1=-2, dim2=-1).abs())  # weak first
     gs = torch.take_along_dim(torch.take_along_dim(g, order[:, :, None], 1), order[:, None, :], 2)
     gamma = c.sinr_min * torch.pow(10.0, 0.5 * (rest + 1.0))  # [B, K] per user
     gamma_s = torch.take_along_dim(gamma, order, 1)
