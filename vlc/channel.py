@@ -111,16 +111,15 @@ def los_gain(uav_pos_m: Any, user_pos_m: Any, led_dirs: Any, optics: OpticsParam
     cos_fov = math.cos(math.radians(optics.fov_deg))
     base = (m + 1.0) * optics.pd_area_m2 / (2.0 * math.pi) * g * cos_psi / d2  # [..., K]
     in_fov = (cos_psi >= cos_fov - 1e-12) & (cos_psi > 0)  # 0 <= psi <= Psi_c
-    lit = cos_phi > 0
     if xp is np:
-        lam = np.power(np.clip(cos_phi, 0.0, None), m)
-    elif float(torch.tensor(m, dtype=cos_phi.dtype)) == 1.0:  # x ** 1 is x: skip the pow
-        lam = torch.clamp(cos_phi, min=0.0)  # (float32: m = 1 + 2e-16 rounds to 1)
-    else:
-        lam = torch.clamp(cos_phi, min=0.0) ** m
-    h = base[..., None] * lam
-    mask = in_fov[..., None] & lit
-    return xp.where(mask, h, xp.zeros_like(h)) if xp is np else torch.where(mask, h, 0.0)
+        h = base[..., None] * np.power(np.clip(cos_phi, 0.0, None), m)
+        return np.where(in_fov[..., None] & (cos_phi > 0), h, np.zeros_like(h))
+    lam = torch.clamp(cos_phi, min=0.0)
+    if float(torch.tensor(m, dtype=cos_phi.dtype)) != 1.0:  # x ** 1 is x (float32: m = 1 + 2e-16 is 1)
+        lam = lam ** m
+    # lam is already 0 where cos phi <= 0, and 0 * lam is 0: the same numbers with the field
+    # of view applied per user (two [..., K, N] passes fewer)
+    return torch.where(in_fov, base, 0.0)[..., None] * lam
 
 
 def estimate(h: Any, rng: Any, optics: OpticsParams, *, validate: bool = True) -> Any:

@@ -279,3 +279,28 @@ def test_wish_is_limited_to_the_companion_planners_acceleration(params):
     w0 = torch.zeros(1, env.c.n_leds, env.c.n_users, dtype=torch.float64)
     _, _, _, info = env.step_decoded(w0, torch.zeros(1, env.c.n_leds, dtype=torch.float64), wish)
     np.testing.assert_allclose(info["vel_m_s"][0].numpy(), [3.0, 0.0, 0.0], atol=1e-12)
+
+
+def test_grouped_bisection_takes_the_same_decisions_as_one_halving_at_a_time():
+    """vlc/env/projection.py ``_bisect`` takes up to three halvings per call of the predicate;
+    its points are dyadic fractions (exact in floating point), so every decision and the
+    interval left must equal ``BISECTIONS`` halvings one at a time, also for a predicate that
+    is not monotone along the segment (two separate true intervals, as a test of the walk)."""
+    from vlc.env.projection import BISECTIONS, _bisect
+
+    g = torch.Generator().manual_seed(0)
+    for dt in (torch.float32, torch.float64):
+        n = 4000
+        a, b = torch.rand(n, generator=g, dtype=dt), torch.rand(n, generator=g, dtype=dt)
+
+        def pred(t, rows, a=a, b=b):
+            return ((t >= a[rows]) & (t <= a[rows] + b[rows] / 2)) | (t < b[rows] / 3)
+
+        lo2, hi2 = _bisect(pred, n, dt)
+        lo, hi, rows = torch.zeros(n, dtype=dt), torch.ones(n, dtype=dt), torch.arange(n)
+        for _ in range(BISECTIONS):
+            mid = 0.5 * (lo + hi)
+            ok = pred(mid, rows)
+            lo, hi = torch.where(ok, mid, lo), torch.where(ok, hi, mid)
+        assert torch.equal(lo, lo2) and torch.equal(hi, hi2)
+        assert torch.equal(hi - lo, torch.full((n,), 2.0 ** -BISECTIONS, dtype=dt))

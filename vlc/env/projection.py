@@ -5,6 +5,7 @@ get home in the slots left": the cheap one-step twin of the CasADi planner's con
 from __future__ import annotations
 
 import functools
+from collections.abc import Callable
 
 import numpy as np
 import torch
@@ -113,11 +114,11 @@ def project_velocity(v_wish: torch.Tensor, v_node: torch.Tensor, pos_m: torch.Te
     dtab = _d_table(c, dt)
     r = (slots_left.to(dt) - 1.0).clamp_min(0.0)
 
-    def limits(v1: torch.Tensor) -> torch.Tensor:
-        v1 = _accel_clip(v1, v_node, at)
+    def limits(v1: torch.Tensor, q0: torch.Tensor = pos_m, v0: torch.Tensor = v_node) -> torch.Tensor:
+        v1 = _accel_clip(v1, v0, at)
         vn = torch.linalg.vector_norm(v1, dim=-1, keepdim=True)
         v1 = v1 * (vmax / vn.clamp_min(vmax))
-        c0 = pos_m + 0.5 * tau * v_node
+        c0 = q0 + 0.5 * tau * v0
         # q1 = c0 + tau v1 / 2 and c1 = c0 + tau v1 must both lie in [lo, hi]
         v_hi = torch.minimum(2.0 * (hi - c0) / tau, (hi - c0) / tau)
         v_lo = torch.maximum(2.0 * (lo - c0) / tau, (lo - c0) / tau)
@@ -143,15 +144,10 @@ def project_velocity(v_wish: torch.Tensor, v_node: torch.Tensor, pos_m: torch.Te
     v1 = want
     bad = torch.nonzero(~ok(want)).flatten()
     if len(bad):  # bisect between the safe fly-home velocity and the wish, only where needed
-        safe = limits(_home_node_velocity(pos_m, v_node, slots_left.to(dt), c, home))[bad]
+        q_b, v_b = pos_m[bad], v_node[bad]
+        safe = limits(_home_node_velocity(q_b, v_b, slots_left.to(dt)[bad], c, home), q_b, v_b)
         wb = want[bad]
-        lo_t = torch.zeros(len(bad), dtype=dt)
-        hi_t = torch.ones(len(bad), dtype=dt)
-        for _ in range(BISECTIONS):
-            mid = 0.5 * (lo_t + hi_t)
-            g_mid = ok(safe + mid[:, None] * (wb - safe), bad)
-            lo_t = torch.where(g_mid, mid, lo_t)
-            hi_t = torch.where(g_mid, hi_t, mid)
+        lo_t, _ = _bisect(lambda t, sel: ok(safe[sel] + t[:, None] * (wb - safe)[sel], bad[sel]), len(bad), dt)
         v1 = want.clone()
         v1[bad] = safe + lo_t[:, None] * (wb - safe)
         still = bad[~ok(v1[bad], bad)]
@@ -161,6 +157,36 @@ def project_velocity(v_wish: torch.Tensor, v_node: torch.Tensor, pos_m: torch.Te
     v1 = _accel_clip(v1, v_node, at)
     v1 = v1 * (vmax / torch.linalg.vector_norm(v1, dim=-1, keepdim=True).clamp_min(vmax))
     return 0.5 * (v_node + v1), v1
+
+
+def _bisect(ok_at: Callable[[torch.Tensor, torch.Tensor], torch.Tensor], n: int,
+            dt: torch.dtype) -> tuple[torch.Tensor, torch.Tensor]:
+    """``BISECTIONS`` halvings of [0, 1] per row: the midpoint t becomes the lower end where
+    ``ok_at(t, rows)`` [len(rows)] holds, else the upper end. The decisions of up to three
+    consecutive halvings are taken from one call of ``ok_at`` at all seven points they can
+    visit (the midpoints are dyadic fractions, exact in floating point, so every point and
+    every decision is the one the halvings one at a time would give, in a third of the
+    calls)."""
+    lo_t = torch.zeros(n, dtype=dt)
+    hi_t = torch.ones(n, dtype=dt)
+    rows = torch.arange(n)
+    left = BISECTIONS
+    while left:
+        depth = min(3, left)
+        frac = torch.arange(1, 2**depth, dtype=dt) / 2**depth  # [P] interior points of the subtree
+        pts = lo_t[:, None] + (hi_t - lo_t)[:, None] * frac  # [n, P]
+        good = ok_at(pts.reshape(-1), rows.repeat_interleave(len(frac))).reshape(n, len(frac))
+        node = torch.full((n, 1), 2 ** (depth - 1) - 1)  # the midpoint
+        for level in range(depth):
+            g_mid = torch.gather(good, 1, node)[:, 0]
+            mid = torch.gather(pts, 1, node)[:, 0]
+            lo_t = torch.where(g_mid, mid, lo_t)
+            hi_t = torch.where(g_mid, hi_t, mid)
+            if level < depth - 1:
+                step = 2 ** (depth - 2 - level)
+                node = torch.where(g_mid[:, None], node + step, node - step)
+        left -= depth
+    return lo_t, hi_t
 
 
 def _dykstra(x: torch.Tensor, q0: torch.Tensor, v0: torch.Tensor, r: torch.Tensor, c: EnvConstants,

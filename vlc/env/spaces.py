@@ -10,11 +10,20 @@ from typing import Literal
 
 import numpy as np
 
-from vlc._backend import stable_argsort, torch  # torch imported on first use: the spaces' sizes need no torch
+from vlc._backend import (  # torch imported on first use: the spaces' sizes need no torch
+    stable_argsort,
+    torch,
+)
 from vlc.alloc.types import Allocation, Observation
 from vlc.channel import led_directions
 from vlc.dimming import hybrid_dimming, peak_swing_a
-from vlc.env.beam import BeamLimits, clean_gains_torch, common_beam_torch, led_votes_torch, margin_factor
+from vlc.env.beam import (
+    BeamLimits,
+    clean_gains_torch,
+    common_beam_torch,
+    led_votes_torch,
+    margin_factor,
+)
 from vlc.params import SystemParams
 from vlc.power import propulsion_power_w
 
