@@ -593,6 +593,7 @@ def models_readme(args: argparse.Namespace) -> None:
                         f"{ev.get('feasible', float('nan')):.3f} | {ev.get('power_w', float('nan')):.1f} | "
                         f"{ev.get('ee', float('nan')):.4f} |")
     total = sum(info["wall_s"] for runs in groups.values() for _s, _f, info in runs)
+    ppo_rows, ppo_total = _ppo_models(MODELS_DIR)
     text = [
         "# Trained allocators", "",
         "Policy files written by `uav-vlc train` (vlc/alloc/train.py). Each `.pt` holds the actor,",
@@ -621,10 +622,46 @@ def models_readme(args: argparse.Namespace) -> None:
         "warm start (behaviour cloning with two DAgger rounds)",
         "from the orbit demonstrator, or from greedy where the command says `--warm-start greedy`,",
         "first-order Meta-SAC (docs/allocators.md).", "",
+        "## PPO (the paper's baseline, Stable-Baselines3)", "",
+        "`python -m vlc.alloc.ppo` (vlc/alloc/ppo.py): SB3's PPO on the same MDP and the same common-beam",
+        "action, 64x64 networks, SB3's defaults otherwise, no warm start; one torch thread, one run at a time,",
+        "each with the wall-time budget of the SAC runs of its configuration above (240 s physical N = 10, 20;",
+        "180 s otherwise), stopped after the first transition batch past it. The default",
+        "`ppo_<profile>_n<N>_k<K>.zip` is a copy of the seed with the best validation return; the held-out",
+        f"columns are the same 32 tasks as above. Wall times add up to {ppo_total / 60:.0f} minutes.", "",
+        "| file | command | seed | slot-steps | wall [s] | held-out return | feasible | P_tot [W] | EE [bit/J/Hz] |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|", *ppo_rows, "",
         "Regenerate this file (and the default copies) with `python benchmarks/bench_train.py models`.",
     ]
     (MODELS_DIR / "README.md").write_text("\n".join(text) + "\n")
     print("\n".join(text))
+
+
+def _ppo_models(models_dir: Path) -> tuple[list[str], float]:
+    """README rows of the PPO seed files (their own records, vlc/alloc/ppo.py) and their
+    total wall time; copies each configuration's best-validation seed to the default name."""
+    import re
+    import shutil
+
+    groups: dict[str, list[tuple[int, Path, dict[str, Any]]]] = {}
+    for f in sorted(models_dir.glob("ppo_*_s[0-9]*.json")):
+        m = re.fullmatch(r"(ppo_.+)_s(\d+)", f.stem)
+        if m is None or not f.with_suffix(".zip").is_file():
+            continue
+        groups.setdefault(m.group(1), []).append((int(m.group(2)), f, json.loads(f.read_text())))
+    rows: list[str] = []
+    for base, runs in sorted(groups.items()):
+        best = max(runs, key=lambda r: (r[2].get("eval") or {}).get("val_return", -math.inf))
+        shutil.copyfile(best[1].with_suffix(".zip"), models_dir / f"{base}.zip")
+        shutil.copyfile(best[1], models_dir / f"{base}.json")
+        for seed, f, meta in sorted(runs):
+            ev = meta.get("eval") or {}
+            mark = " (default)" if f == best[1] else ""
+            rows.append(f"| `{f.with_suffix('.zip').name}`{mark} | `{meta.get('command')}` | {seed} | "
+                        f"{meta.get('total_steps')} | {meta.get('wall_s', float('nan')):.0f} | "
+                        f"{ev.get('return', float('nan')):.2f} | {ev.get('feasible', float('nan')):.3f} | "
+                        f"{ev.get('power_w', float('nan')):.1f} | {ev.get('ee', float('nan')):.4f} |")
+    return rows, sum(float(meta.get("wall_s") or 0.0) for runs in groups.values() for _s, _f, meta in runs)
 
 
 def main() -> None:

@@ -60,3 +60,22 @@ def test_spdx_license_and_numpy_models_in_the_wheel():
     assert PROJECT["license"] == "MIT"  # SPDX string: no setuptools deprecation warning
     data = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["package-data"]
     assert "models/*.npz" in data["vlc"]
+
+
+def test_the_wheel_ships_the_default_models_and_leaves_the_seed_files():
+    """The seed files (``<algo>_<profile>_n<N>_k<K>_s<seed>.*``) are excluded from the wheel
+    (scripts/check_wheel.sh checks the built wheel: <= 20 MB, no seed file, the demo flies);
+    every seed group has its default copy, which the exclusion keeps."""
+    import fnmatch
+
+    data = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]
+    patterns = data["exclude-package-data"]["vlc.models"]
+    models = ROOT / "vlc" / "models"
+    files = sorted(f.name for f in models.iterdir() if f.suffix in (".pt", ".npz", ".json", ".zip"))
+    seeds = [f for f in files if re.search(r"_s\d+\.\w+$", f)]
+    defaults = [f for f in files if f not in seeds]
+    assert seeds and defaults
+    assert all(any(fnmatch.fnmatch(f, p) for p in patterns) for f in seeds)
+    assert not any(fnmatch.fnmatch(f, p) for f in defaults for p in patterns)
+    for f in seeds:
+        assert re.sub(r"_s\d+(\.\w+)$", r"\1", f) in defaults, f  # the default copy of its group

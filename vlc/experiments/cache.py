@@ -7,7 +7,12 @@ file + ``os.replace``), so an interrupted run never leaves a half-written result
 finished runs survive a crash of the others.
 
 Runs execute serially in-process (``workers=0``), in a local process pool (default), or on
-a Ray cluster (``ray_address``; Ray is an optional extra, imported only then).
+a Ray cluster (``ray_address``; Ray is an optional extra, :mod:`vlc.experiments.cluster`).
+Whichever executes them, the command writes every result and every file a run returns
+(``"artefacts"``: name -> bytes, e.g. a trained model) itself, as each run finishes; a
+cached result whose files are gone or changed is run again. What a sweep does on Ctrl-C,
+on a full disk or when its cluster is lost is a :class:`SweepError` with one line to say
+and the finished runs kept; rerunning the same command continues from them.
 """
 
 from __future__ import annotations
@@ -101,6 +106,17 @@ class RunStats:
     errors: dict[str, str] = field(default_factory=dict)
 
 
+class SweepError(RuntimeError):
+    """A sweep that could not go on: one line (``str``), the exit status for the command
+    (2: bad request or no cluster; 1: lost cluster, results not writable; 130: interrupted)
+    and what was done until then (``stats``; every finished run is in the cache)."""
+
+    def __init__(self, message: str, exit_code: int = 1, stats: RunStats | None = None) -> None:
+        super().__init__(message)
+        self.exit_code = exit_code
+        self.stats = stats or RunStats()
+
+
 def _progress(total: int, desc: str, enabled: bool) -> Any:
     if not enabled:
         return None
@@ -109,29 +125,60 @@ def _progress(total: int, desc: str, enabled: bool) -> Any:
     return tqdm(total=total, desc=desc, unit="run", dynamic_ncols=True)
 
 
+def _write_atomic(path: Path, data: bytes) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _files_intact(res: dict[str, Any], artefact_dir: Path | None) -> bool:
+    files = res.get("files")
+    if not files:
+        return True
+    if artefact_dir is None:
+        return False
+    return all((artefact_dir / name).is_file() and file_digest(artefact_dir / name) == digest
+               for name, digest in files.items())
+
+
 def run_all(configs: Sequence[dict[str, Any]], fn: Callable[[dict[str, Any]], dict[str, Any]],
             cache: ResultCache, *, workers: int = 2, ray_address: str | None = None,
             progress: bool = True, desc: str = "runs",
             on_result: Callable[[dict[str, Any], dict[str, Any]], None] | None = None,
             should_stop: Callable[[], bool] | None = None,
+            artefact_dir: str | os.PathLike[str] | None = None,
+            inputs: Callable[[dict[str, Any]], list[str]] | None = None,
             ) -> tuple[list[dict[str, Any] | None], RunStats]:
     """Run ``fn(config)`` for every config not in ``cache``; return results in order.
 
     fn must be a picklable top-level function (it runs in worker processes). A failing run
     is logged, counted in ``RunStats.failed`` and gives ``None``; the others go on.
     workers: 0 runs serially in this process; >= 1 uses a local process pool.
-    ray_address: run on a Ray cluster instead (``"auto"`` or ``"ray://host:10001"``).
+    ray_address: run on a Ray cluster instead (``auto``, ``HOST:PORT`` or ``ray://HOST:PORT``).
     should_stop: polled between runs; once it returns True no new run starts (runs already
     going finish and are kept); the runs not started count as ``RunStats.skipped``.
+    artefact_dir: where the files a run returns (``result["artefacts"]``: name -> bytes)
+    are written; the stored result names them with their digests (``"files"``).
+    inputs: the files a config's run reads (shipped to the nodes of a Ray cluster; a local
+    run reads them where they are).
+    Raises :class:`SweepError` on Ctrl-C (130), when results cannot be written (1) and when
+    the cluster is missing (2) or lost (1); every run finished until then is kept.
     """
     stats = RunStats()
+    adir = None if artefact_dir is None else Path(artefact_dir)
     keys = [config_hash(c) for c in configs]
     results: list[dict[str, Any] | None] = [None] * len(configs)
     todo: list[int] = []
     seen: dict[str, int] = {}
     for i, key in enumerate(keys):
         hit = cache.get(key)
-        if hit is not None:
+        if hit is not None and _files_intact(hit, adir):
             results[i] = hit
             stats.cached += 1
         elif key in seen:
@@ -141,14 +188,26 @@ def run_all(configs: Sequence[dict[str, Any]], fn: Callable[[dict[str, Any]], di
             todo.append(i)
     bar = _progress(len(todo), desc, progress and bool(todo))
 
-    def done(i: int, res: dict[str, Any] | None, err: BaseException | None) -> None:
+    def done(i: int, res: dict[str, Any] | None, err: BaseException | str | None) -> None:
         if err is not None:
             stats.failed += 1
-            stats.errors[keys[i]] = f"{type(err).__name__}: {err}"
-            log.error("run %s failed: %s: %s", keys[i], type(err).__name__, err)
+            msg = err if isinstance(err, str) else f"{type(err).__name__}: {err}"
+            stats.errors[keys[i]] = msg
+            log.error("run %s failed: %s", keys[i], msg)
         else:
             assert res is not None
-            cache.put(keys[i], configs[i], res)
+            files = res.pop("artefacts", None) or {}
+            try:
+                if files:
+                    if adir is None:
+                        raise ValueError("the run returned files but no artefact_dir was given")
+                    for name, data in files.items():
+                        _write_atomic(adir / name, data)
+                    res["files"] = {name: hashlib.sha256(data).hexdigest()[:16] for name, data in files.items()}
+                cache.put(keys[i], configs[i], res)
+            except OSError as exc:
+                raise SweepError(f"cannot write the results into {cache.dir.parent}: {exc}; "
+                                 f"{stats.executed} runs finished before are kept", 1, stats) from None
             results[i] = res
             stats.executed += 1
             if on_result is not None:
@@ -161,7 +220,8 @@ def run_all(configs: Sequence[dict[str, Any]], fn: Callable[[dict[str, Any]], di
         if not todo:
             pass
         elif ray_address is not None:
-            stats.skipped = _run_ray(todo, configs, fn, ray_address, done, stop)
+            stats.skipped = _run_ray(todo, configs, fn, ray_address, done, stop, inputs,
+                                     cache.dir.parent / "ray.log", stats)
         elif workers <= 0:
             for n, i in enumerate(todo):
                 if stop():
@@ -175,6 +235,13 @@ def run_all(configs: Sequence[dict[str, Any]], fn: Callable[[dict[str, Any]], di
                     done(i, res, None)
         else:
             stats.skipped = _run_pool(todo, configs, fn, workers, done, stop)
+    except KeyboardInterrupt:
+        raise SweepError(f"interrupted: {stats.executed} runs finished and kept in {cache.dir}, "
+                         f"{len(todo) - stats.executed - stats.failed} not finished; rerun the same command to continue",
+                         130, stats) from None
+    except SweepError as exc:
+        exc.stats = stats
+        raise
     finally:
         if bar is not None:
             bar.close()
@@ -184,16 +251,23 @@ def run_all(configs: Sequence[dict[str, Any]], fn: Callable[[dict[str, Any]], di
     return results, stats
 
 
+def _ignore_sigint() -> None:
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the command's: it ends the workers
+
+
 def _run_pool(todo: Iterable[int], configs: Sequence[dict[str, Any]], fn: Callable[..., Any],
               workers: int, done: Callable[..., None], stop: Callable[[], bool]) -> int:
     import multiprocessing as mp
 
     skipped = 0
     # spawn: workers start clean (no inherited torch threads or locks).
-    with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"), initializer=_ignore_sigint)
+    try:
         pending: dict[Future[Any], int] = {pool.submit(fn, configs[i]): i for i in todo}
         while pending:
-            finished, _ = wait(pending, timeout=5.0, return_when=FIRST_COMPLETED)
+            finished, _ = wait(pending, timeout=1.0, return_when=FIRST_COMPLETED)
             for fut in finished:
                 i = pending.pop(fut)
                 exc = fut.exception()
@@ -203,35 +277,47 @@ def _run_pool(todo: Iterable[int], configs: Sequence[dict[str, Any]], fn: Callab
                     if fut.cancel():
                         pending.pop(fut)
                         skipped += 1
+    except BaseException:  # Ctrl-C, or results that cannot be written: end the workers now
+        for proc in list(getattr(pool, "_processes", {}).values()):
+            proc.kill()
+        pool.shutdown(wait=False, cancel_futures=True)
+        raise
+    pool.shutdown(wait=True)
     return skipped
 
 
-def _run_ray(todo: Sequence[int], configs: Sequence[dict[str, Any]], fn: Callable[..., Any],
-             address: str, done: Callable[..., None], stop: Callable[[], bool]) -> int:
+def _run_ray(todo: Sequence[int], configs: Sequence[dict[str, Any]], fn: Callable[..., Any], address: str,
+             done: Callable[..., None], stop: Callable[[], bool],
+             inputs: Callable[[dict[str, Any]], list[str]] | None, log_path: Path, stats: RunStats) -> int:
+    from vlc.experiments.cluster import ClusterError, RayPool
+
     try:
-        import ray
-    except ImportError as exc:
-        raise RuntimeError(
-            "--ray needs Ray, an optional extra: pip install 'uav-vlc[ray]'"
-        ) from exc
-    if not ray.is_initialized():
-        ray.init(address=address, ignore_reinit_error=True, log_to_driver=False)
-    remote = ray.remote(fn)
-    refs = {remote.remote(configs[i]): i for i in todo}
-    skipped = 0
-    while refs:
-        ready, _ = ray.wait(list(refs), num_returns=1, timeout=5.0)
-        for ref in ready:
-            i = refs.pop(ref)
-            try:
-                res = ray.get(ref)
-            except Exception as exc:
-                done(i, None, exc)
-            else:
-                done(i, res, None)
-        if stop() and refs:
-            for ref in list(refs):
-                ray.cancel(ref)
-                refs.pop(ref)
-                skipped += 1
-    return skipped
+        pool = RayPool(address, log_path)
+    except ClusterError as exc:
+        raise SweepError(str(exc), exc.exit_code) from None
+    queue = list(todo)
+    running: set[int] = set()
+    try:
+        while queue or running:
+            if stop():
+                if queue:
+                    log.info("time budget spent: %d runs not started, %d running finish", len(queue), len(running))
+                skipped, queue = len(queue), []
+                stats.skipped = skipped
+            while queue and len(running) < pool.capacity():
+                i = queue.pop(0)
+                pool.submit(i, fn, configs[i], inputs(configs[i]) if inputs else [])
+                running.add(i)
+            for i, res, err in pool.results(1.0):
+                running.discard(i)
+                done(i, res, err)
+        pool.close()
+    except ClusterError as exc:
+        not_done = len(queue) + len(running)
+        raise SweepError(f"{exc}; {stats.executed} runs finished and kept, {not_done} not finished: "
+                         "rerun the same command to continue", exc.exit_code) from None
+    except BaseException:
+        pool.cancel()
+        pool.close(kill=True)
+        raise
+    return stats.skipped

@@ -64,7 +64,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="profiles to run (default: both)")
     parser.add_argument("--workers", type=int, default=2, help="local worker processes (0: in-process)")
     parser.add_argument("--ray", metavar="ADDRESS", default=None,
-                        help="run on a Ray cluster (e.g. auto or ray://host:10001); needs the ray extra")
+                        help="run on a Ray cluster: auto, HOST:PORT or ray://HOST:PORT (docs/cluster.md); needs the "
+                             "ray extra")
     parser.add_argument("--tasks", type=int, default=None, help="override the preset's tasks per run")
     parser.add_argument("--oracle-tasks", type=int, default=None, help="override the preset's oracle tasks")
     parser.add_argument("--ppo-steps", type=int, default=None, help="override the preset's PPO steps")
@@ -165,7 +166,7 @@ def reproduce(preset: Preset, out: Path, *, workers: int = 2, ray_address: str |
     from the runs done (the others are listed as skipped; a rerun continues from the cache).
     """
     from vlc.alloc.policy import MODELS_DIR
-    from vlc.experiments.cache import ResultCache, run_all
+    from vlc.experiments.cache import ResultCache, config_hash, run_all
 
     models_dir = MODELS_DIR if models_dir is None else Path(models_dir)
 
@@ -185,43 +186,40 @@ def reproduce(preset: Preset, out: Path, *, workers: int = 2, ray_address: str |
         totals["skipped"] += st.skipped
         failed.update(st.errors)
 
-    # 1. PPO training
+    # 1. PPO training (where no committed model exists: one seed, the preset's steps)
     from vlc.alloc.ppo import PPOConfig
-    from vlc.alloc.ppo import committed_path as ppo_committed_path
+    from vlc.experiments.runs import committed_models, model_inputs
 
     ppo_cfg = {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(PPOConfig()).items()}
     train_cfgs, train_keys = [], []
-    reused: dict[tuple[str, int], Path] = {}
+    reused: dict[tuple[str, int], list[Path]] = {}
     if "ppo" in preset.table_policies:
         for prof in preset.profiles:
             for n in preset.leds:
                 params = preset_params(prof, preset, n_leds=n)
-                committed = models_dir / ppo_committed_path(params).name
-                if preset.reuse_committed_ppo and committed.exists():
+                committed = committed_models("ppo", params, models_dir)
+                if preset.reuse_committed_ppo and committed:
                     reused[(prof, n)] = committed
                     continue
                 stem = f"ppo_{prof}_n{n}_k{params.comm.n_users}_s{preset.ppo_steps}"
                 train_cfgs.append({"kind": "train_ppo", "params": params.to_dict(), "steps": preset.ppo_steps,
-                                   "seed": preset.seed, "ppo": ppo_cfg, "code": code_digest("ppo"),
-                                   "out": str((out / "models" / stem).resolve())})
+                                   "seed": preset.seed, "ppo": ppo_cfg, "code": code_digest("ppo"), "name": stem})
                 train_keys.append((prof, n))
-    # a cached training whose model file is gone is rerun
-    from vlc.experiments.cache import config_hash
-
-    for c in train_cfgs:
-        hit = cache.get(config_hash(c))
-        if hit is not None and not Path(hit["path"]).exists():
-            cache.path(config_hash(c)).unlink(missing_ok=True)
+    models_out = out / "models"
     train_res, st = run_all(train_cfgs, execute, cache, workers=workers, ray_address=ray_address,
-                            progress=progress, desc="train PPO", should_stop=should_stop)
+                            progress=progress, desc="train PPO", should_stop=should_stop,
+                            artefact_dir=models_out)
     tally(st)
-    ppo_runs = {k: r for k, r in zip(train_keys, train_res, strict=True) if r is not None}
-    for k, path in reused.items():
-        meta = path.with_suffix(".json")
+    ppo_runs: dict[tuple[str, int], dict[str, Any]] = {
+        k: {**r, "path": str(models_out / f"{r['name']}.zip"), "paths": [str(models_out / f"{r['name']}.zip")]}
+        for k, r in zip(train_keys, train_res, strict=True) if r is not None}
+    for k, paths in reused.items():
+        meta = paths[0].with_suffix(".json")
         blob = json.loads(meta.read_text()) if meta.exists() else {}
-        ppo_runs[k] = {"path": str(path), "history": blob.get("history") or None, "committed": True,
-                       "total_steps": blob.get("total_steps"), "command": blob.get("command")}
-    ppo_models = {k: r["path"] for k, r in ppo_runs.items()}
+        ppo_runs[k] = {"path": str(paths[0]), "paths": [str(p) for p in paths], "history": blob.get("history") or None,
+                       "committed": True, "total_steps": blob.get("total_steps"), "command": blob.get("command"),
+                       "seeds": len(paths)}
+    ppo_models = {k: list(r["paths"]) for k, r in ppo_runs.items()}
 
     # 2. evaluations
     jobs, notes = plan_evals(preset, ppo_models, models_dir)
@@ -229,7 +227,7 @@ def reproduce(preset: Preset, out: Path, *, workers: int = 2, ray_address: str |
     order = sorted(range(len(jobs)), key=lambda i: (jobs[i].label != "oracle", jobs[i].label not in (*LEARNED, "ppo")))
     cfgs = [jobs[i].config() for i in order]
     res_sorted, st = run_all(cfgs, execute, cache, workers=workers, ray_address=ray_address,
-                             progress=progress, desc="evaluate", should_stop=should_stop)
+                             progress=progress, desc="evaluate", should_stop=should_stop, inputs=model_inputs)
     tally(st)
     results: list[dict[str, Any] | None] = [None] * len(jobs)
     for pos, i in enumerate(order):
@@ -244,7 +242,7 @@ def reproduce(preset: Preset, out: Path, *, workers: int = 2, ray_address: str |
         "notes": notes, "failed": failed, "not_run": not_run,
         "paper": {"table1": PAPER_TABLE1, "headlines": {k: v[0] for k, v in PAPER_HEADLINES.items()}},
         "ppo": {f"{p}|{n}": {"path": Path(r["path"]).name, "command": _no_dirs(r.get("command")),
-                             **{k: r.get(k) for k in ("wall_s", "committed", "total_steps")}}
+                             **{k: r.get(k) for k in ("wall_s", "committed", "total_steps", "seeds")}}
                 for (p, n), r in ppo_runs.items()},
         "profiles": assemble(preset, jobs, results, ppo_runs, models_dir),
         "pins": pinned(jobs, results),
@@ -269,6 +267,8 @@ def run(args: argparse.Namespace) -> int:
     import datetime
     import shlex
     import time
+
+    from vlc.experiments.cache import SweepError
 
     if args.render_only:
         try:
@@ -304,6 +304,14 @@ def run(args: argparse.Namespace) -> int:
     if args.workers < 0:
         print(f"uav-vlc reproduce: --workers must be >= 0, got {args.workers}", file=sys.stderr)
         return 2
+    if args.ray is not None:
+        from vlc.experiments.cluster import ClusterError, parse_address
+
+        try:
+            parse_address(args.ray)
+        except ClusterError as exc:
+            print(f"uav-vlc reproduce: {exc}", file=sys.stderr)
+            return 2
     command = no_absolute_paths(
         "uav-vlc reproduce " + " ".join(shlex.quote(a) for a in sys.argv[2:]) if len(sys.argv) > 2
         else f"uav-vlc reproduce --preset {args.preset} --out {args.out}")
@@ -313,9 +321,9 @@ def run(args: argparse.Namespace) -> int:
                            progress=not args.no_progress, command=command, clock=time.perf_counter, now=now,
                            time_budget_s=args.time_budget,
                            models_dir=args.models.resolve() if args.models is not None else None)
-    except RuntimeError as exc:  # e.g. --ray without ray installed
+    except SweepError as exc:  # no cluster, a lost cluster, a full disk, Ctrl-C: the finished runs are kept
         print(f"uav-vlc reproduce: {exc}", file=sys.stderr)
-        return 2
+        return exc.exit_code
     if args.publish is not None:
         try:
             written = publish(args.out, args.publish)
@@ -330,4 +338,8 @@ def run(args: argparse.Namespace) -> int:
           f"{r['skipped']} skipped, "
           f"{report['wall_s']:.0f} s; wrote {args.out / 'results.md'}, {args.out / 'results.json'}, "
           f"{sum(len(v) for v in report['figures'].values())} figures")
+    if r["failed"]:
+        print(f"uav-vlc reproduce: {r['failed']} runs failed (each with its reason in results.json, 'failed'); "
+              "the report lacks them: rerun the same command to retry only these", file=sys.stderr)
+        return 1
     return 0

@@ -56,7 +56,7 @@ def code_digest(policy: str) -> str:
 
 
 def committed_model(algo: str, params: SystemParams, models_dir: Path | None = None) -> Path | None:
-    """The committed model file of ``algo`` ("meta-sac"/"sac") for params' profile, N and K,
+    """The committed model file of ``algo`` ("meta-sac"/"sac"/"ppo") for params' profile, N and K,
     in ``models_dir`` (default: the package's ``vlc/models``)."""
 
     found = committed_models(algo, params, models_dir)
@@ -66,7 +66,9 @@ def committed_model(algo: str, params: SystemParams, models_dir: Path | None = N
 def committed_models(algo: str, params: SystemParams, models_dir: Path | None = None) -> list[Path]:
     """Every committed model of ``algo`` for params' profile, N and K: ``<algo>_<stem>.pt`` and
     one ``<algo>_<stem>_s<seed>.pt`` per further training seed (the seed level of the
-    hierarchical intervals); empty when there is none."""
+    hierarchical intervals; PPO: ``.zip``); empty when there is none. The seed files are in
+    the repository, not in the wheel (which has the default copies only): from an
+    installed wheel this finds the default file alone."""
     import re
 
     from vlc.alloc.policy import MODELS_DIR
@@ -74,7 +76,7 @@ def committed_models(algo: str, params: SystemParams, models_dir: Path | None = 
     base = MODELS_DIR if models_dir is None else Path(models_dir)
     stem = f"{params.name}_n{params.led.n_leds}_k{params.comm.n_users}"
     for name in (algo.replace("-", "_"), algo, algo.replace("-", "")):
-        for ext in (".pt", ".pth"):
+        for ext in ((".zip",) if algo == "ppo" else (".pt", ".pth")):
             first = base / f"{name}_{stem}{ext}"
             seeds = sorted((p for p in base.glob(f"{name}_{stem}_s*{ext}")
                             if re.fullmatch(rf"{re.escape(name)}_{re.escape(stem)}_s\d+{re.escape(ext)}", p.name)),
@@ -160,14 +162,20 @@ def execute(config: dict[str, Any]) -> dict[str, Any]:
     params = _SP.from_dict(config["params"])
     kind = config["kind"]
     if kind == "train_ppo":
+        import tempfile
+
         from vlc.alloc.ppo import PPOConfig, train_ppo
 
         ppo = dict(config["ppo"])
         ppo["hidden"] = tuple(ppo.get("hidden", (256, 256)))
-        _, hist = train_ppo(params, int(config["steps"]), seed=int(config["seed"]),
-                            cfg=PPOConfig(**ppo), out_path=config["out"])
-        return {"path": str(Path(config["out"]).with_suffix(".zip")), "history": hist,
-                "wall_s": time.perf_counter() - t0}
+        name = str(config["name"])
+        with tempfile.TemporaryDirectory(prefix="uav-vlc-ppo-") as tmp:
+            # trained on this worker's disk, returned as bytes: the command writes the files
+            base = Path(tmp) / name
+            _, hist = train_ppo(params, int(config["steps"]), seed=int(config["seed"]),
+                                cfg=PPOConfig(**ppo), out_path=base)
+            files = {f"{name}{ext}": base.with_suffix(ext).read_bytes() for ext in (".zip", ".json")}
+        return {"name": name, "history": hist, "wall_s": time.perf_counter() - t0, "artefacts": files}
     if kind == "eval":
         from vlc.experiments.evaluate import evaluate
 
@@ -203,22 +211,30 @@ class EvalJob:
                 "oracle_kwargs": self.oracle_kwargs if self.label == "oracle" else {}}
 
 
-def _learned_specs(label: str, params: SystemParams, ppo_models: dict[tuple[str, int], str],
+def model_inputs(config: dict[str, Any]) -> list[str]:
+    """The files an evaluation run reads: its model file and the metadata beside it (what a
+    Ray worker gets shipped, :func:`vlc.experiments.cache.run_all`)."""
+    spec = config.get("policy")
+    if not isinstance(spec, str) or not Path(spec).is_file():
+        return []
+    meta = Path(spec).with_suffix(".json")
+    return [spec] + ([str(meta)] if meta.is_file() else [])
+
+
+def _learned_specs(label: str, params: SystemParams, ppo_models: dict[tuple[str, int], list[str]],
                    models_dir: Path | None = None) -> list[tuple[str, str]]:
     """(spec, digest) of every model (one per training seed) of a learned policy for params;
     empty when no model exists."""
     from vlc.experiments.cache import file_digest
 
     if label == "ppo":
-        path = ppo_models.get((params.name, params.led.n_leds))
-        if path is None or not Path(path).exists():
-            return []
-        return [(path, file_digest(path))]
+        paths = [p for p in ppo_models.get((params.name, params.led.n_leds), []) if Path(p).exists()]
+        return [(p, file_digest(p)) for p in paths]
     # the file itself, so digest and weights agree
     return [(str(m), file_digest(m)) for m in committed_models(label, params, models_dir)]
 
 
-def plan_evals(preset: Preset, ppo_models: dict[tuple[str, int], str],
+def plan_evals(preset: Preset, ppo_models: dict[tuple[str, int], list[str]],
                models_dir: Path | None = None) -> tuple[list[EvalJob], list[str]]:
     """Every evaluation run of the preset, and notes on the ones that cannot run."""
     jobs: list[EvalJob] = []
