@@ -38,13 +38,19 @@ PRESETS = ("default", "smoke")
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--algo", choices=("sac", "meta-sac"), required=True, help="learning algorithm")
     p.add_argument("--profile", default="physical", help="parameter profile (physical | paper)")
-    p.add_argument("--leds", type=int, default=None, help="number of LEDs N (default: the profile's)")
+    p.add_argument("--leds", type=int, nargs="+", default=None,
+                   help="number of LEDs N (default: the profile's); several values: a sweep")
     p.add_argument("--users", type=int, default=None, help="number of users K (default: the profile's)")
     p.add_argument("--steps", type=int, default=None,
                    help="training budget in slot-steps summed over parallel missions")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, nargs="+", default=[0], help="training seed; several values: a sweep")
     p.add_argument("--out", type=Path, default=None,
-                   help="policy file (default vlc/models/<algo>_<profile>_n<N>_k<K>.pt)")
+                   help="policy file (default vlc/models/<algo>_<profile>_n<N>_k<K>.pt); a sweep: the directory "
+                        "for <algo>_<profile>_n<N>_k<K>_s<seed>.pt and its cache")
+    p.add_argument("--workers", type=int, default=None,
+                   help="a sweep in this many local processes (default 2; 0: one after the other in this process)")
+    p.add_argument("--ray", metavar="ADDRESS", default=None,
+                   help="a sweep on a Ray cluster: auto, HOST:PORT or ray://HOST:PORT (docs/cluster.md)")
     p.add_argument("--preset", choices=PRESETS, default="default",
                    help="smoke: a seconds-long run with small networks (tests, CI)")
     p.add_argument("--action-mode", choices=ACTION_MODES, default=None,
@@ -119,7 +125,23 @@ def heldout_tasks(params: Any, n: int) -> list[Any]:
     return [sample_task(rng, params) for _ in range(n)]
 
 
-def run(args: argparse.Namespace) -> int:
+def run(args: argparse.Namespace, command: str | None = None) -> int:
+    """``uav-vlc train``: one run, or a sweep (:mod:`vlc.experiments.sweeps`) when several
+    ``--leds`` or ``--seed`` values, ``--workers`` or ``--ray`` are given. ``command``: the
+    command line recorded in the policy's record (default: this process's)."""
+    leds = args.leds if isinstance(args.leds, list) else [args.leds] if args.leds is not None else None
+    seeds = args.seed if isinstance(args.seed, list) else [args.seed]
+    if (len(leds or []) > 1 or len(seeds) > 1 or getattr(args, "workers", None) is not None
+            or getattr(args, "ray", None) is not None):
+        from vlc.experiments.sweeps import run_train_sweep
+
+        args.leds, args.seed = leds, seeds
+        return run_train_sweep(args)
+    args.leds, args.seed = (leds[0] if leds else None), seeds[0]
+    return _run_one(args, command)
+
+
+def _run_one(args: argparse.Namespace, command: str | None) -> int:
     import torch
     from tqdm import tqdm
 
@@ -167,7 +189,8 @@ def run(args: argparse.Namespace) -> int:
         writer = SummaryWriter(str(args.logdir or Path("runs") / name / "tb"))
     eval_tasks = heldout_tasks(params, n_eval)
     val_tasks = validation_tasks(params, max(4, n_eval // 2))
-    command = "uav-vlc train " + " ".join(sys.argv[2:]) if sys.argv[1:2] == ["train"] else " ".join(sys.argv)
+    if command is None:
+        command = "uav-vlc train " + " ".join(sys.argv[2:]) if sys.argv[1:2] == ["train"] else " ".join(sys.argv)
 
     def evaluate() -> dict[str, float]:
         ev = evaluate_on_tasks(trainer.policy_actor(), params, eval_tasks, cfg.action_mode, seed=EVAL_SEED)
@@ -213,7 +236,10 @@ def run(args: argparse.Namespace) -> int:
         raise KeyboardInterrupt  # a kill stops as cleanly as Ctrl-C
 
     import signal
-    previous = signal.signal(signal.SIGTERM, on_sigterm)
+    import threading
+
+    main_thread = threading.current_thread() is threading.main_thread()  # a worker may run us elsewhere
+    previous = signal.signal(signal.SIGTERM, on_sigterm) if main_thread else None
     t0 = time.perf_counter()
     trainer.ensure_warm()  # the clone is the first snapshot evaluated (step 0)
     if trainer.warm_stats:
@@ -255,7 +281,8 @@ def run(args: argparse.Namespace) -> int:
               "(resume with --resume)", file=sys.stderr)
         status = 130
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        if main_thread:
+            signal.signal(signal.SIGTERM, previous)
         bar.close()
         if writer:
             writer.close()

@@ -251,10 +251,17 @@ def run_all(configs: Sequence[dict[str, Any]], fn: Callable[[dict[str, Any]], di
     return results, stats
 
 
-def _ignore_sigint() -> None:
+def _init_worker() -> None:
     import signal
+    import threading
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the command's: it ends the workers
+    try:  # a thread lock for tqdm: its default, a process semaphore, leaks when the worker is ended
+        from tqdm import tqdm
+
+        tqdm.set_lock(threading.RLock())
+    except ImportError:
+        pass
 
 
 def _run_pool(todo: Iterable[int], configs: Sequence[dict[str, Any]], fn: Callable[..., Any],
@@ -262,25 +269,28 @@ def _run_pool(todo: Iterable[int], configs: Sequence[dict[str, Any]], fn: Callab
     import multiprocessing as mp
 
     skipped = 0
+    queue = list(todo)
     # spawn: workers start clean (no inherited torch threads or locks).
-    pool = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"), initializer=_ignore_sigint)
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"), initializer=_init_worker)
     try:
-        pending: dict[Future[Any], int] = {pool.submit(fn, configs[i]): i for i in todo}
-        while pending:
+        pending: dict[Future[Any], int] = {}
+        while queue or pending:
+            if stop() and queue:  # no new run starts; the ones going finish (one per worker)
+                skipped, queue = skipped + len(queue), []
+            while queue and len(pending) < workers:  # no more than the workers: nothing waits in the pool
+                i = queue.pop(0)
+                pending[pool.submit(fn, configs[i])] = i
+            if not pending:
+                break
             finished, _ = wait(pending, timeout=1.0, return_when=FIRST_COMPLETED)
             for fut in finished:
                 i = pending.pop(fut)
                 exc = fut.exception()
                 done(i, None if exc else fut.result(), exc)
-            if stop():
-                for fut in list(pending):
-                    if fut.cancel():
-                        pending.pop(fut)
-                        skipped += 1
     except BaseException:  # Ctrl-C, or results that cannot be written: end the workers now
-        for proc in list(getattr(pool, "_processes", {}).values()):
+        for proc in list((getattr(pool, "_processes", None) or {}).values()):
             proc.kill()
-        pool.shutdown(wait=False, cancel_futures=True)
+        pool.shutdown(wait=True, cancel_futures=True)  # the pool sees them gone and closes its queues
         raise
     pool.shutdown(wait=True)
     return skipped

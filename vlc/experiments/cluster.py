@@ -244,6 +244,41 @@ def _driver_main(conn: Any, address: str, host: str | None, expected: dict[str, 
             ray.shutdown()
 
 
+def _ray_installed() -> bool:
+    import importlib.util
+    import sys
+
+    if "ray" in sys.modules:
+        return sys.modules["ray"] is not None
+    try:
+        return importlib.util.find_spec("ray") is not None
+    except (ValueError, ImportError):
+        return False
+
+
+def _resolve_auto() -> tuple[str | None, int | None]:
+    """The head ``--ray auto`` would reach (RAY_ADDRESS, the last ``ray start`` recorded in
+    Ray's temp directory, a GCS process of this machine), to probe it first; a
+    :class:`ClusterError` when there is none. Ray's own lookup (not a public API: when it
+    changes, the probe is skipped and the connection timeout still bounds the wait)."""
+    try:
+        from ray._private.services import canonicalize_bootstrap_address
+    except Exception:
+        return None, None
+    try:
+        found = canonicalize_bootstrap_address("auto")
+    except ConnectionError as exc:
+        raise ClusterError(f"--ray auto found no Ray cluster on this machine ({_reason(exc)}); start one with "
+                           "`ray start --head` or give its address (docs/cluster.md)") from None
+    except Exception:
+        return None, None
+    try:
+        _, host, port = parse_address(str(found))
+    except ClusterError:
+        return None, None
+    return host, port
+
+
 # ----------------------------------------------------------------------------- the command's side
 class RayPool:
     """The command's handle on the driver process: ``submit`` runs, ``results`` yields
@@ -251,11 +286,11 @@ class RayPool:
 
     def __init__(self, address: str, log_path: Path, *, connect_timeout_s: float = CONNECT_TIMEOUT_S,
                  heartbeat_timeout_s: float = HEARTBEAT_TIMEOUT_S) -> None:
-        import importlib.util
-
         self.address, host, port = parse_address(address)
-        if importlib.util.find_spec("ray") is None:
+        if not _ray_installed():
             raise ClusterError("--ray needs Ray, an optional extra: pip install 'uav-vlc[ray]'")
+        if self.address == "auto":
+            host, port = _resolve_auto()
         if host is not None and port is not None:
             try:
                 socket.create_connection((host, port), timeout=PROBE_TIMEOUT_S).close()

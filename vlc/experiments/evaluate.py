@@ -271,10 +271,11 @@ def evaluate(spec: str, params: SystemParams, n_tasks: int, seed: int, *,
 
 # ----------------------------------------------------------------------------- CLI
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--policy", required=True,
-                        help=f"a model file, or one of: {', '.join(POLICY_NAMES)}")
+    parser.add_argument("--policy", required=True, nargs="+",
+                        help=f"a model file, or one of: {', '.join(POLICY_NAMES)}; several: a sweep")
     parser.add_argument("--profile", default="physical", choices=PROFILES, help="parameter profile")
-    parser.add_argument("--leds", type=int, default=None, help="N, LEDs in the array (default: profile)")
+    parser.add_argument("--leds", type=int, nargs="+", default=None,
+                        help="N, LEDs in the array (default: profile); several: a sweep")
     parser.add_argument("--users", type=int, default=None, help="K, users (default: profile)")
     parser.add_argument("--p-max", type=float, default=None, help="P_max [W] (default: profile)")
     parser.add_argument("--r-min", type=float, default=None, help="R_min [bit/s/Hz] (default: profile)")
@@ -283,6 +284,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0, help="seed of the held-out task stream")
     parser.add_argument("--json", action="store_true", help="print the result as JSON")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument("--workers", type=int, default=None,
+                        help="a sweep in this many local processes (default 2; 0: in this process)")
+    parser.add_argument("--ray", metavar="ADDRESS", default=None,
+                        help="a sweep on a Ray cluster: auto, HOST:PORT or ray://HOST:PORT (docs/cluster.md)")
+    parser.add_argument("--out", type=Path, default=None,
+                        help="a sweep's directory: its cache (a rerun continues) and results.json")
 
 
 def _decimals(values: Sequence[float], digits: int = 4) -> int:
@@ -341,6 +348,12 @@ def run(args: argparse.Namespace) -> int:
 
     import torch
 
+    if (len(args.policy) > 1 or len(args.leds or []) > 1 or args.workers is not None or args.ray is not None
+            or args.out is not None):
+        from vlc.experiments.sweeps import run_eval_sweep
+
+        return run_eval_sweep(args)
+    args.policy, args.leds = args.policy[0], (args.leds[0] if args.leds else None)
     torch.set_num_threads(1)
     try:
         params = params_for(args.profile, n_leds=args.leds, n_users=args.users, p_max_w=args.p_max,
