@@ -226,6 +226,14 @@ def main(argv: list[str] | None = None) -> int:
         else:
             base = bases.get(name.rsplit(", ", 1)[-1], float("nan"))
             lines.append(f"| {name} | {v:,.0f} | {v / base:.1f}x | {vc:,.0f} |")
+    rate = {n: v for n, v, _ in ev}
+    lines += ["", "torch.compile against eager, same run (wall-time medians):", "",
+              "| threads | allocator | eager slots/s | compiled slots/s | compiled / eager |", "|---|---|---|---|---|"]
+    for tag in ("default allocator", "allocator tuned"):
+        for th in ("1 thread", "2 threads"):
+            e, c = rate.get(f"torch eager f32, B={B}, {th}, {tag}"), rate.get(f"torch.compile f32, B={B}, {th}, {tag}")
+            if e and c:
+                lines.append(f"| {th} | {tag} | {e:,.0f} | {c:,.0f} | {c / e:.2f}x |")
     lines += ["", "Slots per CPU second (process time, all threads) is what a 1-thread variant "
               "would reach with a core of its own; for 2 threads it counts both threads' time. "
               "When a second core is not free, the two-thread variants lose most of their time "

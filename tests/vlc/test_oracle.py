@@ -255,3 +255,26 @@ def test_robust_solution_holds_on_every_true_channel():
     assert nominal_misses >= 15
     with pytest.raises(ValueError, match="robust"):
         solve_slot(h, initial_led_set(h, 5), None, p, backend="cvxpy", robust=True)
+
+
+def test_hover_search_tries_greedys_point_and_scores_the_robust_problem():
+    """Paper profile, N = 20, the first held-out tasks of the reproduction (seed 2026), a
+    small search (2 x 2 grid, one altitude, no refinement): scored by the nominal SOCP over
+    the grid alone, the search ends at a high corner where only the nominal problem is
+    feasible (the robust one, which the oracle then solves every slot, is not: the ceiling
+    fell below greedy in missions, 0.26 against 0.94 of the slots); with greedy's hover point
+    among the candidates and the robust score, every chosen point is robustly feasible."""
+    from vlc.experiments.evaluate import held_out_tasks, params_for
+
+    p = params_for("paper", n_leds=20)
+    dirs = led_directions(20, p.optics.led_tilt_deg)
+    kw = {"grid_xy": 2, "grid_z": 1, "refine_iters": 0, "led_swaps": False}
+    for task in held_out_tasks(p, 2, 2026):
+        users = task.user_pos0_m
+
+        def robust_ok(pos, users=users):
+            return solve_position(los_gain(pos, users, dirs, p.optics), p, robust=True, swap_rounds=0).feasible
+
+        new = search_hover(users, p, robust=True, **kw)  # what OracleAllocator searches (robust=True)
+        assert new.n_positions == 5 and robust_ok(new.position_m)  # the grid's 4 points and greedy's
+        assert not robust_ok(search_hover(users, p, greedy_point=False, **kw).position_m)  # the old search

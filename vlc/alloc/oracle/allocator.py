@@ -20,8 +20,9 @@ class OracleAllocator:
     Each slot: the SOCP with LED search at the current position on the estimated CSI,
     robust to the CSI error bound by default (so C1 holds on the true channel);
     when user positions are reported, the best hover position is searched (re-used while
-    the users move less than ``replan_m``) and the velocity wish points there, unless the
-    mission must head home to be back in time.
+    the users move less than ``replan_m``; scored by the robust SOCP when ``robust``, with
+    greedy's hover point among the candidates) and the velocity wish points there, unless
+    the mission must head home to be back in time.
     """
 
     name = "oracle"
@@ -55,8 +56,8 @@ class OracleAllocator:
         if (self._target is None or self._planned_users is None
                 or self._planned_users.shape != users.shape
                 or np.max(np.linalg.norm(users - self._planned_users, axis=1)) > self.replan_m):
-            hov = search_hover(users, self.params, backend=self.backend,
-                               consistent_order=self.consistent_order, **self.hover_kwargs)
+            hov = search_hover(users, self.params, backend=self.backend, consistent_order=self.consistent_order,
+                               **{"robust": self.robust, **self.hover_kwargs})
             self._target = hov.position_m
             self._planned_users = users.copy()
         return self._target

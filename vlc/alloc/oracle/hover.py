@@ -41,14 +41,22 @@ def _altitudes(params: SystemParams, n: int) -> np.ndarray:
 def search_hover(user_pos_m: Any, params: SystemParams, *, backend: str = "clarabel",
                  consistent_order: bool = False, grid_xy: int = 4, grid_z: int = 4,
                  refine_iters: int = 12, led_swaps: bool = True,
-                 altitudes_m: Any = None) -> HoverResult:
+                 altitudes_m: Any = None, robust: bool = False,
+                 greedy_point: bool = True) -> HoverResult:
     """Best hover position for users at ``user_pos_m`` [K, 3] (ENU) within the flight box.
 
     Coarse grid: ``grid_xy`` x ``grid_xy`` points over the users' bounding square widened
-    by 5 m, at ``grid_z`` altitudes (or ``altitudes_m``), LED set without swaps; then a
-    compass search from the best point (steps of a quarter of the grid cell, halved on
-    failure, ``refine_iters`` rounds); the final point gets the full LED swap search.
+    by 5 m, at ``grid_z`` altitudes (or ``altitudes_m``), and greedy's hover point
+    (:func:`vlc.alloc.baselines.hover_point`, above the centroid with every user inside 90 %
+    of the field of view; ``greedy_point``), LED set without swaps; then a compass search
+    from the best point (steps of a quarter of the grid cell, halved on failure,
+    ``refine_iters`` rounds); the final point gets the full LED swap search. ``robust``:
+    each point is scored by the SOCP robust to the CSI error bound (what the
+    :class:`~vlc.alloc.oracle.OracleAllocator` then solves there every slot), not by the
+    nominal one, which can pick a point where only the nominal problem is feasible.
     """
+    from vlc.alloc.baselines import hover_point
+
     users = np.asarray(user_pos_m, float)
     if users.ndim != 2 or users.shape[1] != 3 or not np.all(np.isfinite(users)):
         raise ValueError(f"user_pos_m must be a finite [K, 3] array, got shape {users.shape}")
@@ -68,7 +76,7 @@ def search_hover(user_pos_m: Any, params: SystemParams, *, backend: str = "clara
             return cache[key]
         h = los_gain(p, users, dirs, params.optics, validate=False)
         r = solve_position(h, params, backend=backend, consistent_order=consistent_order,
-                           swap_rounds=2 if swaps else 0)
+                           swap_rounds=2 if swaps else 0, robust=robust)
         n_pos += 1
         n_solves += r.n_solves
         r = _with_position(r, p, r.n_solves)
@@ -83,12 +91,13 @@ def search_hover(user_pos_m: Any, params: SystemParams, *, backend: str = "clara
     xs = np.linspace(xy_lo[0], xy_hi[0], grid_xy)
     ys = np.linspace(xy_lo[1], xy_hi[1], grid_xy)
     best: OracleResult | None = None
-    for z in zs:
-        for x in xs:
-            for y in ys:
-                r = evaluate(np.array([x, y, z]), False)
-                if best is None or r.score() < best.score():
-                    best = r
+    points = [np.array([x, y, z]) for z in zs for x in xs for y in ys]
+    if greedy_point:  # never worse than the floor's own point (the paper profile's N = 20)
+        points.append(hover_point(users, params))
+    for pt in points:
+        r = evaluate(pt, False)
+        if best is None or r.score() < best.score():
+            best = r
     assert best is not None and best.position_m is not None
     step = np.array([
         max((xy_hi[0] - xy_lo[0]) / max(grid_xy - 1, 1), 1.0) / 2,
