@@ -18,6 +18,12 @@ start=$(date +%s)
 "$work/venv/bin/python" -m pip wheel -q --no-deps -w "$work/dist" "$src" 2>&1 | quiet
 wheel=$(ls "$work"/dist/uav_vlc-*.whl)
 echo "wheel: built $(basename "$wheel") ($(du -h "$wheel" | cut -f1))"
+# the default models only: the per-seed files stay in the repository (pyproject.toml)
+size=$(stat -c %s "$wheel")
+if (( size > 20 * 1024 * 1024 )); then echo "wheel: $size bytes, more than 20 MB" >&2; exit 1; fi
+if "$PY" -m zipfile -l "$wheel" | grep -E "vlc/models/[^ ]*_s[0-9]+\.(pt|npz|json|zip)" >&2; then
+    echo "wheel: per-seed model files in the wheel (above)" >&2; exit 1
+fi
 "$work/venv/bin/python" -m pip install -q "$wheel" 2>&1 | quiet
 echo "wheel: flight install $(du -sh "$work/venv" | cut -f1) ($("$work/venv/bin/python" -m pip list --format=freeze 2>/dev/null | cut -d= -f1 | tr '\n' ' '))"
 for absent in torch gymnasium scipy cvxpy tensorboard matplotlib pyarrow mavsdk; do

@@ -324,6 +324,10 @@ def run(args: argparse.Namespace) -> int:
     except SweepError as exc:  # no cluster, a lost cluster, a full disk, Ctrl-C: the finished runs are kept
         print(f"uav-vlc reproduce: {exc}", file=sys.stderr)
         return exc.exit_code
+    except OSError as exc:  # the report itself (results.json, .md, figures) cannot be written
+        print(f"uav-vlc reproduce: cannot write the report into {args.out}: {exc}; the runs are kept in "
+              f"{args.out / 'cache'} (rerun the same command to write it)", file=sys.stderr)
+        return 1
     if args.publish is not None:
         try:
             written = publish(args.out, args.publish)

@@ -183,7 +183,12 @@ def run_eval_sweep(args: argparse.Namespace) -> int:
             return exc.exit_code
         done = [r for r in results if r is not None]
         if args.out:
-            (out / "results.json").write_text(json.dumps(done, indent=1))
+            try:
+                (out / "results.json").write_text(json.dumps(done, indent=1))
+            except OSError as exc:
+                print(f"uav-vlc evaluate: cannot write {out / 'results.json'}: {exc}; the runs are kept in "
+                      f"{out / 'cache'}", file=sys.stderr)
+                return 1
     if args.json:
         print(json.dumps(done, indent=1))
     else:
