@@ -15,7 +15,16 @@ start=$(date +%s)
 
 "$PY" -m venv "$work/venv"
 "$work/venv/bin/python" -m pip install -q --upgrade pip 2>&1 | quiet
-"$work/venv/bin/python" -m pip wheel -q --no-deps -w "$work/dist" "$src" 2>&1 | quiet
+# from a clean copy of the tracked files: a build/ left in the checkout would add files the
+# package's exclusions drop (the per-seed models)
+build_from=$src
+if git -C "$src" rev-parse --git-dir >/dev/null 2>&1; then
+    mkdir "$work/src"
+    git -C "$src" ls-files -z --cached --others --exclude-standard |
+        (cd "$src" && tar --null -T - -cf -) | tar -xf - -C "$work/src"
+    build_from=$work/src
+fi
+"$work/venv/bin/python" -m pip wheel -q --no-deps -w "$work/dist" "$build_from" 2>&1 | quiet
 wheel=$(ls "$work"/dist/uav_vlc-*.whl)
 echo "wheel: built $(basename "$wheel") ($(du -h "$wheel" | cut -f1))"
 # the default models only: the per-seed files stay in the repository (pyproject.toml)

@@ -69,7 +69,10 @@ def test_the_wheel_ships_the_default_models_and_leaves_the_seed_files():
     import fnmatch
 
     data = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]
-    patterns = data["exclude-package-data"]["vlc.models"]
+    excl = data["exclude-package-data"]
+    # the files reach the wheel by two routes (package data of vlc and of vlc.models): both excluded
+    assert [p.removeprefix("models/") for p in excl["vlc"]] == excl["vlc.models"]
+    patterns = excl["vlc.models"]
     models = ROOT / "vlc" / "models"
     files = sorted(f.name for f in models.iterdir() if f.suffix in (".pt", ".npz", ".json", ".zip"))
     seeds = [f for f in files if re.search(r"_s\d+\.\w+$", f)]
