@@ -83,13 +83,12 @@ def test_cli_json_and_errors(capsys):
     assert "does not exist" in capsys.readouterr().err
 
 
-def test_reproduce_ray_without_ray_is_a_clear_error(tmp_path, capsys):
+def test_reproduce_ray_without_ray_is_a_clear_error(tmp_path, capsys, monkeypatch):
+    """Ray hidden from the import system (installed here or not): one line, exit 2."""
+    import sys
+
     pytest.importorskip("stable_baselines3")
-    try:
-        import ray  # noqa: F401
-        pytest.skip("ray is installed")
-    except ImportError:
-        pass
+    monkeypatch.setitem(sys.modules, "ray", None)
     rc = main(["reproduce", "--preset", "smoke", "--out", str(tmp_path), "--ray", "auto",
                "--profiles", "physical", "--no-progress"])
     assert rc == 2
