@@ -50,6 +50,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="extra argument for the mock (repeatable), e.g. --mock-arg=--fault-link-drop=20:5")
     p.add_argument("--no-plots", action="store_true")
     p.add_argument("--quiet", action="store_true", help="no per-slot progress lines")
+    p.add_argument("--view", nargs="?", const="127.0.0.1:8765", default=None, metavar="HOST:PORT",
+                   help="serve the operator's page of this flight (uav-vlc view, its own process) at "
+                        "HOST:PORT (default 127.0.0.1:8765); it keeps serving after the flight until Ctrl-C")
 
 
 class MockProcess:
@@ -142,13 +145,28 @@ def mock_argv(flavor: str, speedup: float, link: str, extra: list[str], profile:
 
 async def run_demo(args: argparse.Namespace) -> tuple[int, dict[str, Any]]:
     from companion import config as cfgmod
+    from companion.outputs import prepare_log_dir
+
+    if not args.speedup > 0:
+        raise cfgmod.ConfigError(f"--speedup must be > 0, got {args.speedup!r}")
+    out = Path(args.out)
+
+    reserve = prepare_log_dir(out, "--out")  # written, or one line naming it
+    try:
+        return await _demo_flight(args, out, reserve)
+    finally:
+        reserve.release()  # (already released for summary.json unless the flight failed)
+
+
+async def _demo_flight(args: argparse.Namespace, out: Path, reserve: Any) -> tuple[int, dict[str, Any]]:
+    from companion import config as cfgmod
     from companion.app import (
         Progress,
         build_params,
         build_planner,
+        flight_track,
         load_policy,
-        tlog_track,
-        write_summary,
+        write_closing_files,
     )
     from companion.clock import Clock
     from companion.leds import SimulationLedDriver
@@ -157,10 +175,6 @@ async def run_demo(args: argparse.Namespace) -> tuple[int, dict[str, Any]]:
     from companion.users import SimulatedUsers
     from vlc.alloc.baselines import GreedyAllocator
 
-    if not args.speedup > 0:
-        raise cfgmod.ConfigError(f"--speedup must be > 0, got {args.speedup!r}")
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     for old in ("flight.tlog", "slots.jsonl", "events.jsonl", "slots.parquet", "summary.json"):
         (out / old).unlink(missing_ok=True)
     overrides: dict[str, dict[str, Any]] = {
@@ -186,10 +200,15 @@ async def run_demo(args: argparse.Namespace) -> tuple[int, dict[str, Any]]:
         print(f"uav-vlc demo: {args.flavor} mock, {params.led.n_leds} LEDs, {params.comm.n_users} users, "
               f"{params.flight.n_slots} slots, policy {getattr(allocator, 'name', cfg.mission.policy)}, "
               f"{'lock-step' if lockstep else f'speed-up {args.speedup:g}x'} -> {out}/")
+    mqtt = None
+    if cfg.mqtt.enabled:  # the demo publishes like fly does when its --config asks for it
+        from companion.mqtt import MqttTelemetry
+
+        mqtt = MqttTelemetry(cfg.mqtt, 1)  # the mock's system id (mock_argv: --sysid 1)
     try:
         url = await mock.start(args.link)
         cfg = cfg.with_(link={"url": url, "connect_timeout_s": 60.0, "lockstep": lockstep})
-        comp = Companion(cfg, params, allocator=allocator, fallback=GreedyAllocator(params),
+        comp = Companion(cfg, params, allocator=allocator, fallback=GreedyAllocator(params), mqtt=mqtt,
                          planner=planner, users=users, leds=SimulationLedDriver(), out_dir=out,
                          clock=Clock(speedup),
                          on_slot=None if args.quiet else progress.slot,
@@ -206,14 +225,82 @@ async def run_demo(args: argparse.Namespace) -> tuple[int, dict[str, Any]]:
     summary["link"] = {**summary.get("link", {}), "transport": args.link}
     summary["wall_time_s"] = round(time.monotonic() - t_start, 2)
     summary["lockstep"] = lockstep
-    write_summary(out, summary)
+    plots = None
     if not args.no_plots and cfg.log.plots:
-        plot_flight(out, comp.slot_records, tlog_track(out), params.comm.r_min_bit_s_hz)
+        def plots(failures: dict[str, str]) -> None:
+            plot_flight(out, comp.slot_records, flight_track(comp), params.comm.r_min_bit_s_hz, failures)
+    write_closing_files(out, summary, plots=plots, reserve=reserve)
     code = 0 if result.ok else 1
     return code, summary
 
 
+class ViewProcess:
+    """``uav-vlc view OUT`` beside the demo: its own process (niced, so that it never competes
+    with the flight), started before the flight so that the page is live from the first line."""
+
+    def __init__(self, out: str, listen: str) -> None:
+        import subprocess
+
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "companion", "view", out, "--listen", listen],
+            stdout=subprocess.PIPE, stderr=None, text=True, preexec_fn=lambda: os.nice(5))
+        assert self.proc.stdout is not None
+        line = self.proc.stdout.readline().strip()  # "view: http://... (...)" or nothing on failure
+        if not line.startswith("view: "):
+            code = self.proc.wait()
+            raise RuntimeError(f"the view did not start (status {code})")
+        self.url = line.split()[1]
+
+    def linger(self) -> None:
+        """Keep serving the finished flight until Ctrl-C or SIGTERM (or the view ends)."""
+        def stop(signum: int, frame: Any) -> None:
+            raise KeyboardInterrupt
+        old = signal.signal(signal.SIGTERM, stop)
+        print(f"view: still serving {self.url} (the finished flight, with its replay); Ctrl-C to stop",
+              flush=True)
+        try:
+            while self.proc.poll() is None:
+                time.sleep(0.2)
+        except KeyboardInterrupt:
+            pass
+        finally:
+            signal.signal(signal.SIGTERM, old)
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(5)
+            except Exception:
+                self.proc.kill()
+                self.proc.wait()
+
+
 def run(args: argparse.Namespace) -> int:
+    view = None
+    if args.view is not None:
+        from companion.view.app import listen_address
+
+        try:
+            listen_address(args.view)
+        except argparse.ArgumentTypeError as exc:
+            print(f"uav-vlc demo: argument --view: {exc}", file=sys.stderr)
+            return 2
+        Path(args.out).mkdir(parents=True, exist_ok=True)
+        try:
+            view = ViewProcess(args.out, args.view)
+        except RuntimeError as exc:
+            print(f"uav-vlc demo: {exc}", file=sys.stderr)
+            return 2
+        print(f"uav-vlc demo: view at {view.url}", flush=True)
+    try:
+        return _run(args, view)
+    finally:
+        if view is not None:
+            view.stop()
+
+
+def _run(args: argparse.Namespace, view: ViewProcess | None) -> int:
     from companion.errors import ConfigError
 
     try:
@@ -244,4 +331,10 @@ def run(args: argparse.Namespace) -> int:
               f"failsafes {fs or 'none'}  wall {fmt('wall_time_s', '.1f')} s  -> {args.out}")
         if s.get("abort_reason"):
             print(f"aborted: {s['abort_reason']}")
+    from companion.outputs import logs_line
+
+    if logs := logs_line(s):
+        print(f"uav-vlc demo: logs incomplete: {logs}", file=sys.stderr)
+    if view is not None:
+        view.linger()
     return code

@@ -32,10 +32,19 @@ from companion.clock import Clock
 from companion.config import CompanionConfig
 from companion.errors import CompanionError
 from companion.failsafes import Failsafes
+from companion.ground import mission_info, publish_state
 from companion.health import AutopilotHealth
 from companion.leds import LedCommand, LedDriver
 from companion.link import MavlinkLink, load_signing_key
-from companion.phases import ENDING, INTERRUPTIBLE_BY_STOP, Outcome, Phase, Stage, next_stage
+from companion.phases import (
+    ENDING,
+    HANDED,
+    INTERRUPTIBLE_BY_STOP,
+    Outcome,
+    Phase,
+    Stage,
+    next_stage,
+)
 from companion.records import Journal, log_failures, watch_logs
 from companion.rejections import io_summary
 from companion.safety import build_guards
@@ -88,14 +97,19 @@ class Companion:
         self.low_battery = False
         self.stop_count = 0
         self.stop_reason = ""
+        self.handover_reason = ""  # the flight cannot go on: the autopilot's RTL (request_handover)
+        self.handover_stage = ""
+        self.handed_over: dict[str, Any] | None = None  # what landing.secure did at the end
         self.slot_index = -1
         self.autopilot_params: Any = None  # companion.apparams.ParamReport, read at start-up
         self.state = VehicleState(target_system=cfg.link.target_system,
-                                  target_component=cfg.link.target_component, clock=self.clock.now)
+                                  target_component=cfg.link.target_component, clock=self.clock.now,
+                                  auto_lock=False)  # start-up chooses (companion.startup)
         self.health = AutopilotHealth(self.state)
         self.slots = SlotLoop(self)
         self.failsafes = Failsafes(self)
         self._stage_task: asyncio.Task[Outcome] | None = None
+        self._handover_task: asyncio.Future[Any] | None = None
 
     @property
     def stop_requested(self) -> bool:
@@ -105,6 +119,8 @@ class Companion:
     def event(self, kind: str, failsafe: bool = False, **detail: Any) -> None:
         rec = {"t_s": round(self.clock.now(), 3), "wall_unix_s": time.time(), "event": kind,
                "phase": str(self.phase), "slot": self.slot_index, **detail}
+        if failsafe:
+            rec["failsafe"] = True
         self.events.append(rec)
         self.events_journal.write(rec)
         if failsafe:
@@ -161,12 +177,17 @@ class Companion:
         guards = build_guards(cfg.safety, self.params.flight) if cfg.safety.guard else None
         self.stream = SetpointStream(self.ap, self.clock, cfg.mission.setpoint_rate_hz, guards)
         self.event("start", url=cfg.link.url, policy=getattr(self.allocator, "name", "?"),
-                   speedup=self.clock.speedup, lockstep=cfg.link.lockstep)
+                   speedup=self.clock.speedup, lockstep=cfg.link.lockstep, mission=mission_info(self))
+        if self.mqtt is not None:  # for a ground view that subscribes later (retained)
+            self.mqtt.publish("mission", mission_info(self), qos=1, retain=True)
         try:
             async with self.link:
                 self.progress(f"link open: {cfg.link.url}")
                 if cfg.link.lockstep:  # mission time from here on follows the simulator's steps
-                    self.link.start_lockstep()
+                    st = self.state
+                    self.link.start_lockstep(
+                        expect=lambda: (st.target_system, st.target_component) if st.target_system else None,
+                        on_end=self.failsafes.lockstep_ended)
                     self.clock.restart()  # and starts at 0 with the simulator's
                 background: list[asyncio.Task[Any]] = []
                 try:
@@ -176,7 +197,7 @@ class Companion:
                         background.append(tg.create_task(self.failsafes.watch()))
                         if self.mqtt is not None:
                             background.append(tg.create_task(self.mqtt.run()))
-                            background.append(tg.create_task(self._publish_state()))
+                            background.append(tg.create_task(publish_state(self)))
                         main = tg.create_task(self._fly(result))
                         try:
                             await main
@@ -192,6 +213,16 @@ class Companion:
                     self.event("aborted", reason=str(exc))
                     # a start-up failure is the command's one closing line, not an error trace
                     (log.info if self.stage is Stage.STARTUP else log.error)("%s", exc)
+                except* Exception as eg:  # a bug: the flight still gets its end (below)
+                    bug = eg.exceptions[0]
+                    log.error("internal error in stage %s", self.stage, exc_info=bug)
+                    result.abort_reason = result.abort_reason or f"internal error: {type(bug).__name__}: {bug}"
+                    result.failed_stage = result.failed_stage or str(self.stage)
+                    self.event("aborted", reason=result.abort_reason, internal=True)
+                finally:
+                    # the last word, whatever ended the flight: never an armed vehicle in the air
+                    # with no one commanding it (companion.landing.secure)
+                    self.handed_over = await landing.secure_end(self, result)
         finally:
             self.slots.close()
             with contextlib.suppress(CompanionError, OSError):
@@ -217,7 +248,9 @@ class Companion:
         stage = Stage.STARTUP
         while stage is not Stage.DONE:
             self.stage = stage
-            if self.stop_count >= 2 and stage is not Stage.FAST_END:
+            if self.handover_reason and stage not in HANDED:
+                outcome = Outcome.HAND_OVER
+            elif self.stop_count >= 2 and stage is not Stage.FAST_END:
                 outcome = Outcome.STOP_FAST
             elif self.stop_requested and stage not in ENDING:
                 outcome = Outcome.STOP
@@ -225,6 +258,9 @@ class Companion:
                 outcome = await self._run_stage(stages[stage](result))
             log.info("stage %s -> %s", stage, outcome)
             stage = next_stage(stage, outcome)
+        if self.handover_reason:
+            result.abort_reason = result.abort_reason or self.handover_reason
+            result.failed_stage = result.failed_stage or self.handover_stage
         if self.stop_requested:
             result.stop_reason = self.stop_reason
             result.abort_reason = result.abort_reason or f"stopped by {self.stop_reason}"
@@ -243,6 +279,8 @@ class Companion:
         finally:
             self._stage_task = None
         if task.cancelled():
+            if self.handover_reason and self.stage not in HANDED:
+                return Outcome.HAND_OVER
             return Outcome.STOP_FAST if self.stop_count >= 2 else Outcome.STOP
         return task.result()
 
@@ -257,6 +295,23 @@ class Companion:
             return
         if self.stop_count >= 2 or self.stage in INTERRUPTIBLE_BY_STOP:
             task.cancel()
+
+    def request_handover(self, reason: str) -> None:
+        """A problem the flight cannot go on with (the lock-step clock ended, ...): the current
+        stage ends now and the autopilot's RTL takes the vehicle (stage RTL); before anything
+        was armed the start-up fails with ``reason``. The first request counts."""
+        if self.handover_reason:
+            return
+        self.handover_reason = reason
+        self.handover_stage = str(self.stage) if self.state.armed or self.stage is not Stage.STARTUP \
+            else "startup"
+        self.event("handover_requested", failsafe=True, reason=reason)
+        self.alarm.set()
+        task = self._stage_task
+        if task is not None and not task.done() and self.stage not in HANDED:
+            # cancelled until it has ended: a single cancel() can be lost in asyncio.wait_for
+            # on Python 3.11 (companion.tasks); the slot loop also looks at the request itself
+            self._handover_task = asyncio.ensure_future(stop_tasks([task], timeout_s=30.0))
 
     async def _stage_takeoff(self, result: FlightResult) -> Outcome:
         await take_off(self, float(self.home_m[2]))
@@ -282,30 +337,22 @@ class Companion:
         self.stream.target = HoldTarget(self.home_m)
         return await self.slots.run(result)
 
-    async def _publish_state(self) -> None:
-        st = self.state
-        assert self.mqtt is not None
-        period = 1.0 / self.cfg.mqtt.state_rate_hz
-        while True:
-            await self.clock.sleep(period)
-            self.mqtt.publish("state", {
-                "t_s": round(self.clock.now(), 3), "phase": str(self.phase), "slot": self.slot_index,
-                "mode": st.mode_name, "armed": st.armed, "battery_pct": st.battery_pct,
-                "pos_enu_m": st.pos_m.tolist(), "vel_enu_m_s": st.vel_m_s.tolist(),
-                "link_ok": self.link_ok, "paused": self.paused})
-
     # --- summary ---------------------------------------------------------------------
     def _finish(self, result: FlightResult) -> None:
-        self.events_journal.close()
-        self.slots_journal.close()
+        from companion.outputs import FinalWrites, logs_report
         from companion.records import write_parquet
 
-        try:
-            write_parquet(self.slot_records, self.out / "slots.parquet")
-        except Exception:  # never lose the run over the conversion; the journal stays
-            log.exception("could not write slots.parquet (slots.jsonl is complete)")
+        self.events_journal.close()
+        self.slots_journal.close()
+        final = FinalWrites()  # a full disk: one line, the journal stays, the summary says so
+        final.run("slots.parquet", lambda: write_parquet(self.slot_records, self.out / "slots.parquet"))
         result.summary = flight_summary(self, result)
         if getattr(self, "ap", None) is not None:
             result.summary["rejections"] = io_summary(self.link, self.state, self.ap)
-        result.summary["log_failures"] = log_failures(
-            [self.events_journal, self.slots_journal, self.link.tlog if getattr(self, "link", None) else None])
+        tlog = self.link.tlog if getattr(self, "link", None) else None
+        result.summary["log_failures"] = {
+            **log_failures([self.events_journal, self.slots_journal, tlog]), **final.failures}
+        # what each journal holds: "slots.jsonl holds 16 of 20 slot records: the disk is full"
+        result.summary["logs"] = logs_report({"slots.jsonl": (self.slots_journal, None),
+                                              "events.jsonl": (self.events_journal, None),
+                                              "flight.tlog": (tlog, None)})

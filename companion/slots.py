@@ -21,6 +21,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 from companion.errors import CompanionError, MissionAborted
 from companion.leds import LedCommand, SimulationLedDriver
 from companion.phases import Outcome, Phase
+from companion.rejections import rejected_frames
 from companion.setpoints import BrakeTarget, TrajectoryTarget
 from companion.slot_record import MQTT_SLOT_KEYS, FlightResult, SlotRecord, SlotScore, kinematics
 from companion.users import SlotChannel, observation
@@ -35,6 +36,10 @@ log = logging.getLogger(__name__)
 STALE_POSITION_S = 0.5
 #: the plan continues from the reference if the vehicle is this close to it [m]
 TRACKING_TOLERANCE_M = 2.0
+#: allocators whose decide() is a function of the observation alone: only they are asked once
+#: more per slot at the plan's position (an extra call would change what a stateful one, the
+#: random allocator's RNG or a test double's call count, decides for the flight)
+PURE_ALLOCATORS = frozenset({"greedy", "meta-sac", "sac"})
 
 
 class SlotLoop:
@@ -68,6 +73,8 @@ class SlotLoop:
         c.set_phase(Phase.MISSION)
         slot = 0
         while slot < self.n_slots:
+            if c.handover_reason:
+                return Outcome.HAND_OVER
             if c.low_battery:
                 return Outcome.LOW_BATTERY
             if c.stop_requested:
@@ -75,6 +82,8 @@ class SlotLoop:
             if c.paused or not c.link_ok:
                 c.set_phase(Phase.PAUSED)
                 await self._wait_resumed()
+                if c.handover_reason:
+                    return Outcome.HAND_OVER
                 if c.low_battery:
                     return Outcome.LOW_BATTERY
                 if c.stop_requested:
@@ -108,7 +117,7 @@ class SlotLoop:
         # event loop makes a wait longer, never the bound.
         give_up = clock.now() + limit_s
         while c.paused or not c.link_ok:
-            if c.low_battery or c.stop_requested:
+            if c.low_battery or c.stop_requested or c.handover_reason:
                 return
             if st.heartbeats and not st.armed and st.landed_state in (0, mavlink2.MAV_LANDED_STATE_ON_GROUND):
                 raise MissionAborted("vehicle landed and disarmed while the companion was paused")
@@ -124,6 +133,8 @@ class SlotLoop:
         c = self.c
         ch: SlotChannel = c.users.channel(slot, pos)                          # observe
         t_next = t_slot + self.slot_s
+        ref = c.stream.target_at(t_slot)  # where the plan (and the policy's MDP) puts the vehicle now
+        plan_pos = np.asarray(ref.at(t_slot)[0], float) if ref is not None else None
         if slots_left > 1:
             # The velocity wish is flown from the next slot boundary (the plan starts there),
             # so the allocator decides it from that state and the slots left from there, as
@@ -142,7 +153,11 @@ class SlotLoop:
             self.command_motion(traj, t_next)                                 # command
         await self.command_leds(alloc)
         score = self.score(ch, obs, alloc, pos, vel)
+        at_plan = (await self.score_at_plan(ch, obs, plan_pos, pos, vel, score)
+                   if plan_pos is not None and c.phase == Phase.MISSION else None)
         self._prev_vel = vel
+        mask = np.asarray(alloc.led_mask, bool)
+        swing = np.abs(np.asarray(alloc.precoder_a, float)).sum(-1) * mask
         return SlotRecord(                                                    # record
             slot=slot, t_s=t_slot, wall_unix_s=time.time(), mode=c.state.mode_name,
             slots_left=slots_left, pos_m=pos, vel_m_s=vel,
@@ -152,7 +167,30 @@ class SlotLoop:
             n_active=int(np.count_nonzero(alloc.led_mask)), i_dc_a=float(alloc.i_dc_a),
             led_mask=[bool(x) for x in np.asarray(alloc.led_mask)], battery_pct=c.state.battery_pct,
             user_pos_m=None if ch.user_pos_m is None else np.asarray(ch.user_pos_m).ravel().tolist(),
-            score=score)
+            score=score, led_swing_a=[round(float(x), 6) for x in swing],
+            plan_m=None if traj is None else np.round(np.asarray(traj.pos_m, float), 2).tolist(),
+            rejected_frames=rejected_frames(c.link, c.state),
+            plan_pos_m=plan_pos, plan_score=at_plan)
+
+    async def score_at_plan(self, ch: SlotChannel, obs: Any, plan_pos: np.ndarray, pos: np.ndarray,
+                            vel: np.ndarray, score: SlotScore | None) -> SlotScore | None:
+        """What the tracking error costs the link: the slot decided and scored as the plan
+        has it, with the vehicle at the reference position (where the policy's MDP assumes
+        it), on the same users and the same relative CSI error as the flight's slot
+        (``SimulatedUsers.at_position``). The flight's own score when the vehicle is on the
+        plan within 1 cm; None without simulated users, for an allocator not in
+        :data:`PURE_ALLOCATORS`, or when the policy cannot be asked (busy, failed, invalid)."""
+        at = getattr(self.c.users, "at_position", None)
+        if at is None or ch.h_true is None or getattr(self.c.allocator, "name", "") not in PURE_ALLOCATORS:
+            return None
+        if float(np.linalg.norm(plan_pos - pos)) < 0.01:
+            return score
+        ch_plan = at(ch, plan_pos)
+        obs_plan = observation(ch_plan, obs.uav_pos_m, obs.uav_vel_m_s, obs.slots_left)
+        alloc = await self.decider.decide_aside(obs_plan, self.slot_s / 4)
+        if alloc is None:
+            return None
+        return self._evaluate(ch_plan, alloc, plan_pos, vel, None)
 
     def plan_start(self, t_slot: float, t_next: float, pos: np.ndarray,
                    vel: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -200,10 +238,15 @@ class SlotLoop:
     def score(self, ch: SlotChannel, obs: Any, alloc: Any, pos: np.ndarray, vel: np.ndarray) -> SlotScore | None:
         """Slot metrics from the LED command actually applied; on the true channel when the
         users are simulated, on the estimate otherwise (``scored_on``)."""
+        c = self.c
+        applied = c.leds.current if isinstance(c.leds, SimulationLedDriver) else None
+        return self._evaluate(ch, alloc, pos, vel, applied)
+
+    def _evaluate(self, ch: SlotChannel, alloc: Any, pos: np.ndarray, vel: np.ndarray,
+                  applied: Any) -> SlotScore | None:
         from vlc.system import evaluate_slot
 
         c = self.c
-        applied = c.leds.current if isinstance(c.leds, SimulationLedDriver) else None
         w = applied.precoder_a if applied is not None else np.asarray(alloc.precoder_a, float)
         mask = applied.led_mask if applied is not None else np.asarray(alloc.led_mask, bool)
         i_dc = applied.i_dc_a if applied is not None else float(alloc.i_dc_a)

@@ -34,6 +34,8 @@ def flight_summary(c: Companion, result: FlightResult) -> dict[str, Any]:
         # tracking error over the mission's slots (take-off and landing legs excluded)
         **(stream.safety_stats(*_slot_window(c)) if stream is not None else {}),
         "failsafes": dict(c.failsafe_counts),
+        # stalls of the companion's own event loop [mission s] (the queued input read after each)
+        "own_stalls_s": list(c.failsafes.stalls),
         # the autopilot's parameters read at start-up (the guard flew with them)
         "autopilot_params": c.autopilot_params.as_dict() if c.autopilot_params is not None else None,
         "allocator_fallbacks": dict(dec.fallbacks),
@@ -45,6 +47,11 @@ def flight_summary(c: Companion, result: FlightResult) -> dict[str, Any]:
     })
     if result.stop_reason:
         s["stop_reason"] = result.stop_reason
+    # what the companion's last word did with the vehicle (companion.landing.secure)
+    s["handed_over"] = getattr(c, "handed_over", None)
+    ls = getattr(link, "lockstep", None) if link is not None else None
+    if ls is not None:  # the lock-step clock: requests, answers, refusals by reason, why it ended
+        s["lockstep_clock"] = ls.stats()
     if c.mqtt is not None:
         s["mqtt"] = c.mqtt.stats()
     if hasattr(c.users, "stats"):

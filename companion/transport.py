@@ -7,9 +7,9 @@ URLs are accepted as MAVSDK writes them and in pymavlink's forms:
 ``udpin:0.0.0.0:14540``, ``udp:0.0.0.0:14540``  (pymavlink forms of the same)
 ``udpout://127.0.0.1:14580``, ``udpout:h:p``  send to a UDP address
 ``tcpout://h:p``, ``tcp://h:p``, ``tcp:h:p``   connect to a TCP server (reconnects)
-``tcpin://0.0.0.0:5760``, ``tcpin:h:p``        accept TCP clients (the latest one, until one
-                                                has sent the autopilot's frames: then that one
-                                                until it closes, newer clients refused)
+``tcpin://0.0.0.0:5760``, ``tcpin:h:p``        accept TCP clients (all of them, until one has
+                                                sent the autopilot's frames: then that one
+                                                until it closes, the others refused)
 ``serial:///dev/ttyAMA0:921600``               serial port at 921600 baud (default 57600)
 ``/dev/ttyUSB0``, ``/dev/ttyUSB0,115200``      pymavlink's serial forms
 =========================================  ==================================================
@@ -236,116 +236,6 @@ class UdpTransport(Transport):
         return self._t is not None and self.peer is not None
 
 
-class _StreamProtocol(asyncio.Protocol):
-    def __init__(self, owner: TcpTransport) -> None:
-        self.owner = owner
-        self.transport: asyncio.Transport | None = None
-
-    def connection_made(self, transport: asyncio.BaseTransport) -> None:
-        self.transport = transport  # type: ignore[assignment]
-        self.owner._attach(self)
-
-    def data_received(self, data: bytes) -> None:
-        if self.owner._proto is self:  # never bytes of a replaced or refused connection
-            self.owner._received(data, self)
-
-    def connection_lost(self, exc: Exception | None) -> None:
-        self.owner._detach(self)
-
-
-def _peername(p: _StreamProtocol | None) -> Any:
-    return p.transport.get_extra_info("peername") if p is not None and p.transport is not None else None
-
-
-class TcpTransport(Transport):
-    """tcpout (client, reconnects with back-off) or tcpin (server: the latest client until
-    the autopilot spoke on one; that one then stays until it closes)."""
-
-    def __init__(self, endpoint: Endpoint, on_data: OnData,
-                 backoff_s: tuple[float, float] = (0.5, 8.0)) -> None:
-        super().__init__(endpoint, on_data)
-        self._proto: _StreamProtocol | None = None
-        self._server: asyncio.Server | None = None
-        self._reconnect: asyncio.Task[None] | None = None
-        self._closed = False
-        self._backoff = backoff_s
-        self._bound: _StreamProtocol | None = None  # tcpin: the autopilot's connection
-        self.refused_clients = 0
-
-    def _attach(self, p: _StreamProtocol) -> None:
-        old = self._proto
-        if old is not None and old is self._bound and old.transport is not None and not old.transport.is_closing():
-            # tcpin: the autopilot's connection is alive; a newer client does not take over
-            self.refused_clients += 1
-            log.warning("%s: client %s refused: the autopilot is connected from %s", self.endpoint,
-                        _peername(p), _peername(old))
-            if p.transport is not None:
-                p.transport.close()
-            return
-        if old is not None and old.transport is not None:
-            old.transport.close()
-        self._proto = p
-        self._new_stream()
-
-    def bind_peer(self, source: Any) -> None:
-        """tcpin: the connection that carried the autopilot's frames stays the link until it
-        closes (before that, the latest client is used)."""
-        if self.endpoint.kind == "tcpin" and source is self._proto and source is not self._bound:
-            self._bound = source
-            log.info("%s: the autopilot is the client %s", self.endpoint, _peername(source))
-
-    def _detach(self, p: _StreamProtocol) -> None:
-        if self._proto is p:
-            self._proto = None
-            if self.endpoint.kind == "tcpout" and not self._closed:
-                self._reconnect = asyncio.get_running_loop().create_task(self._reconnect_loop())
-
-    async def _connect_once(self) -> None:
-        loop = asyncio.get_running_loop()
-        await loop.create_connection(lambda: _StreamProtocol(self), self.endpoint.host, self.endpoint.port)
-
-    async def _reconnect_loop(self) -> None:
-        delay = self._backoff[0]
-        while not self._closed and self._proto is None:
-            await asyncio.sleep(delay)
-            try:
-                await self._connect_once()
-                log.info("reconnected to %s", self.endpoint)
-            except OSError:
-                delay = min(delay * 2, self._backoff[1])
-
-    async def open(self) -> None:
-        ep = self.endpoint
-        try:
-            if ep.kind == "tcpin":
-                self._server = await asyncio.get_running_loop().create_server(
-                    lambda: _StreamProtocol(self), ep.host, ep.port)
-            else:
-                await self._connect_once()
-        except OSError as exc:
-            raise LinkError(f"cannot open {ep}: {exc.strerror or exc}") from exc
-
-    def write(self, data: bytes) -> None:
-        p = self._proto
-        if p is None or p.transport is None or p.transport.is_closing():
-            return
-        p.transport.write(data)
-        self.bytes_out += len(data)
-
-    def close(self) -> None:
-        self._closed = True
-        if self._reconnect is not None:
-            self._reconnect.cancel()
-        if self._proto is not None and self._proto.transport is not None:
-            self._proto.transport.close()
-        if self._server is not None:
-            self._server.close()
-
-    @property
-    def connected(self) -> bool:
-        return self._proto is not None
-
-
 class SerialTransport(Transport):
     """A serial port or pseudo-terminal, raw 8N1, non-blocking, read via add_reader.
 
@@ -487,6 +377,8 @@ def make_transport(endpoint: Endpoint, on_data: OnData,
     if endpoint.kind in ("udpin", "udpout"):
         return UdpTransport(endpoint, on_data)
     if endpoint.kind in ("tcpin", "tcpout"):
+        from companion.tcp import TcpTransport
+
         return TcpTransport(endpoint, on_data, backoff_s)
     if endpoint.kind == "serial":
         return SerialTransport(endpoint, on_data, backoff_s)

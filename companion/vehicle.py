@@ -6,8 +6,9 @@ autopilot-specific numbers (PX4 vs ArduCopter modes). Positions are kept in ENU 
 y north, z up, metres, origin at home) via :mod:`companion.frames`.
 
 Nothing from the link is used unchecked. A message counts only when it comes from the
-autopilot: its system *and* component (configured, or taken from the first autopilot
-heartbeat and then fixed; a camera or a second vehicle is counted and ignored). Its values
+autopilot: its system *and* component (configured, or chosen at start-up among the
+heartbeats that claim to be an autopilot, :meth:`VehicleState.lock`, and then fixed; a
+camera or a second vehicle is counted and ignored). Its values
 must be finite and within physical bounds (:class:`TelemetryLimits`), and a position must
 be reachable from the last accepted one in the time elapsed on the companion's own clock
 (a spoofed altitude cannot end a take-off early). Every refusal is counted by reason in
@@ -33,6 +34,9 @@ from companion.frames import ned_to_enu
 from companion.rejections import Rejections
 
 log = logging.getLogger(__name__)
+# outside the logging tree, disabled: what a replay of recorded telemetry would log
+_REPLAY_LOG = logging.Logger(f"{__name__}.replay")
+_REPLAY_LOG.disabled = True
 
 
 class FlavorName(enum.StrEnum):
@@ -64,6 +68,18 @@ class Flavor:
             sub = (custom_mode >> 24) & 0xFF
             return main << 8 | (sub if main == 4 else 0)
         return custom_mode
+
+    def is_mode(self, custom_mode: int, other: int) -> bool:
+        return self.mode_key(custom_mode) == self.mode_key(other)
+
+    def pilot_flies(self, custom_mode: int) -> bool:
+        """A mode in which a pilot flies the vehicle with the sticks (PX4 MANUAL, ALTCTL,
+        POSCTL, ACRO, STABILIZED, RATTITUDE; ArduCopter STABILIZE, ACRO, ALT_HOLD, LOITER,
+        POSHOLD, SPORT, DRIFT, FLOWHOLD), not one that holds or flies by itself (AUTO.*, BRAKE,
+        GUIDED, OFFBOARD, RTL, LAND)."""
+        if self.name is FlavorName.PX4:
+            return (custom_mode >> 16) & 0xFF in (1, 2, 3, 5, 7, 8)
+        return custom_mode in (0, 1, 2, 5, 13, 16, 11, 22)
 
     def set_mode_params(self, custom_mode: int) -> tuple[float, float, float]:
         """DO_SET_MODE params 1-3 for a custom mode."""
@@ -142,7 +158,7 @@ class TelemetrySample:
 class VehicleState:
     """Latest telemetry; updated by :meth:`on_message` (a link listener)."""
 
-    target_system: int = 0  # 0 = lock onto the first autopilot heard
+    target_system: int = 0  # 0 = not yet known: start-up locks onto the one autopilot heard (lock)
     target_component: int = 1
     flavor: Flavor | None = None
     custom_mode: int = -1
@@ -166,10 +182,17 @@ class VehicleState:
     clock: Callable[[], float] = time.monotonic  # seconds on the vehicle's time scale (mission clock)
     # Our own (system, component), for COMMAND_ACK target checks; set by the Autopilot.
     own_id: Callable[[], tuple[int, int]] | None = None
+    # Re-reading a recorded flight (``uav-vlc analyze``): the same checks, no log lines (the
+    # flight's mode changes and autopilot texts were logged when they happened)
+    replay: bool = False
+    # without a target: lock onto the first autopilot heartbeat (a watcher, the tlog analysis);
+    # the companion itself chooses among the claims at start-up (lock)
+    auto_lock: bool = True
 
     def __post_init__(self) -> None:
         # Telemetry before the first heartbeat is normal (streams start before it).
-        self.rejections = Rejections("telemetry", log, quiet=("before_autopilot",))
+        self._log = _REPLAY_LOG if self.replay else log
+        self.rejections = Rejections("telemetry", self._log, quiet=("before_autopilot",))
         self.reanchors = 0
         self._anchor: tuple[float, float, np.ndarray, np.ndarray] | None = None  # t ours, t vehicle, p, v
         self.heartbeat_event = asyncio.Event()
@@ -178,6 +201,19 @@ class VehicleState:
         self.mode_event = asyncio.Event()
         self._ack_waiters: dict[int, list[asyncio.Future[Any]]] = {}
         self._msg_waiters: dict[str, list[asyncio.Future[Any]]] = {}
+        # before the lock: every (system, component) whose heartbeat claims to be an autopilot,
+        # with its last heartbeat (start-up refuses more than one, companion.startup)
+        self.claims: dict[tuple[int, int], Any] = {}
+        self.claim_event = asyncio.Event()
+
+    def lock(self, system: int, component: int) -> None:
+        """From now on only (system, component) is the autopilot; its last heartbeat heard
+        (if any) is taken at once."""
+        self.target_system, self.target_component = system, component
+        self._log.info("autopilot is system %d component %d", system, component)
+        hb = self.claims.get((system, component))
+        if hb is not None:
+            self.on_message(hb)
 
     # --- listener --------------------------------------------------------------------
     def is_from_autopilot(self, m: Any) -> bool:
@@ -192,8 +228,13 @@ class VehicleState:
                     mavlink2.MAV_TYPE_GCS, mavlink2.MAV_TYPE_ONBOARD_CONTROLLER):
                 self.rejections.reject("not_an_autopilot", f"heartbeat of {src_sys}/{src_comp}")
                 return False
-            self.target_system, self.target_component = src_sys, src_comp
-            log.info("autopilot is system %d component %d", src_sys, src_comp)
+            if (src_sys, src_comp) not in self.claims:
+                self._log.info("system %d component %d claims to be an autopilot", src_sys, src_comp)
+            self.claims[(src_sys, src_comp)] = m
+            self.claim_event.set()
+            if self.auto_lock:
+                self.target_system, self.target_component = src_sys, src_comp
+                self._log.info("autopilot is system %d component %d", src_sys, src_comp)
         if self.target_system == 0:
             self.rejections.reject("before_autopilot", f"{t} from {src_sys}/{src_comp}")
             return False
@@ -234,7 +275,7 @@ class VehicleState:
                                     f"{np.round(a[3], 2).tolist()} in {dt:.2f} s")
         elif a is not None:
             self.reanchors += 1
-            log.warning("no position accepted for %.1f s: taking %s as it is", now - a[0],
+            self._log.warning("no position accepted for %.1f s: taking %s as it is", now - a[0],
                         np.round(p, 2).tolist())
         self._anchor = (now, tv, p, v)
         self.pos_m, self.vel_m_s, self.pos_time_s = p, v, tv
@@ -270,11 +311,11 @@ class VehicleState:
                 try:
                     self.flavor = flavor_of(m.autopilot)
                 except ValueError as exc:
-                    log.warning("%s", exc)
+                    self._log.warning("%s", exc)
                     return
             if self.custom_mode != -1 and self.flavor.mode_key(m.custom_mode) != self.flavor.mode_key(self.custom_mode):
                 self.mode_changes += 1
-                log.info("mode %s -> %s", self.flavor.mode_name(self.custom_mode),
+                self._log.info("mode %s -> %s", self.flavor.mode_name(self.custom_mode),
                          self.flavor.mode_name(m.custom_mode))
                 self.mode_event.set()
             self.custom_mode = m.custom_mode
@@ -300,7 +341,7 @@ class VehicleState:
         elif t == "STATUSTEXT":
             text = m.text if isinstance(m.text, str) else bytes(m.text).decode(errors="replace")
             self.statustext.append(text)
-            log.info("autopilot: %s", text.rstrip("\x00"))
+            self._log.info("autopilot: %s", text.rstrip("\x00"))
         elif t == "COMMAND_ACK":
             if not self._ack_for_us(m):
                 return

@@ -82,3 +82,15 @@ def test_the_wheel_ships_the_default_models_and_leaves_the_seed_files():
     assert not any(fnmatch.fnmatch(f, p) for f in defaults for p in patterns)
     for f in seeds:
         assert re.sub(r"_s\d+(\.\w+)$", r"\1", f) in defaults, f  # the default copy of its group
+
+
+def test_the_views_page_is_package_data():
+    """``uav-vlc view`` serves its page from the wheel (scripts/check_wheel.sh fetches it)."""
+    from companion.view.server import STATIC
+
+    data = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["package-data"]
+    assert data["companion.view"] == ["static/*"]
+    for name, _ctype in STATIC.values():
+        assert (ROOT / "companion" / "view" / "static" / name).is_file(), name
+    assert "view" in PROJECT["optional-dependencies"]  # uav-vlc[view] (nothing beyond the flight set)
+    assert "playwright" in _extra("test")  # the page's tests in a real browser

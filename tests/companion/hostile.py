@@ -274,3 +274,137 @@ def udp_drops(port: int) -> int:
             if int(f[1].rsplit(":", 1)[1], 16) == port:
                 total += int(f[-1])
     return total
+
+
+class ClockProxy:
+    """A UDP proxy between the companion and a lock-step mock that attacks the clock.
+
+    ``forge_from``: while set to a (system, component), every TIMESYNC request of the
+    companion is answered at once, ahead of the simulator, by that party with a well-formed
+    lock-step answer (tc1 = -(ts1 + 1), its ts1): a third party trying to move mission time.
+    ``rewrite_ts1``: while set (a function of ts1), the simulator's own lock-step answers
+    reach the companion with that ts1 instead (a broken or tampered simulator clock).
+    ``impostor``: while set to a (system, component), a PX4 autopilot heartbeat of that
+    party follows each heartbeat of the mock (a second system claiming to be the autopilot).
+    ``forged`` / ``rewritten`` / ``impostor_heartbeats`` count what was done."""
+
+    def __init__(self) -> None:
+        self.impostor: tuple[int, int] | None = None
+        self.impostor_heartbeats = 0
+        self.forge_from: tuple[int, int] | None = None
+        self.rewrite_ts1: Callable[[int], int] | None = None
+        self.forged = 0
+        self.rewritten = 0
+        self.companion: Any = None
+        self._reader_up = mavlink2.MAVLink(None)
+        self._reader_down = mavlink2.MAVLink(None)
+        self._reader_imp = mavlink2.MAVLink(None)
+        for r in (self._reader_up, self._reader_down, self._reader_imp):
+            r.robust_parsing = True
+        self._sim = _codec(1, 1)
+
+    async def start(self, mock_url: str) -> str:
+        loop = asyncio.get_running_loop()
+        host, port = mock_url.removeprefix("udpout://").rsplit(":", 1)
+        self._up, _ = await loop.create_datagram_endpoint(lambda: _Side(self._from_mock),
+                                                          remote_addr=(host, int(port)))
+        self._down, _ = await loop.create_datagram_endpoint(lambda: _Side(self._from_companion),
+                                                            local_addr=("127.0.0.1", 0))
+        return f"udpout://127.0.0.1:{self._down.get_extra_info('sockname')[1]}"
+
+    def close(self) -> None:
+        for t in (getattr(self, "_up", None), getattr(self, "_down", None)):
+            if t is not None:
+                t.close()
+
+    def _from_companion(self, data: bytes, addr: Any) -> None:
+        self.companion = addr
+        self._up.sendto(data)
+        if self.forge_from is None:
+            return
+        for m in self._reader_up.parse_buffer(data) or []:
+            if m.get_type() == "TIMESYNC" and m.tc1 == 0 and m.ts1 >= 0:
+                o = _codec(*self.forge_from)
+                self._down.sendto(o.timesync_encode(-(m.ts1 + 1), m.ts1).pack(o), addr)
+                self.forged += 1
+
+    def _from_mock(self, data: bytes, addr: Any) -> None:
+        if self.companion is None:
+            return
+        if self.rewrite_ts1 is not None:
+            msgs = self._reader_down.parse_buffer(data) or []
+            if any(m.get_type() == "TIMESYNC" and m.tc1 < 0 for m in msgs):
+                out = b""
+                for m in msgs:
+                    if m.get_type() == "TIMESYNC" and m.tc1 < 0:
+                        out += self._sim.timesync_encode(m.tc1, self.rewrite_ts1(m.ts1)).pack(self._sim)
+                        self.rewritten += 1
+                    else:
+                        out += bytes(m.get_msgbuf())
+                data = out
+        self._down.sendto(data, self.companion)
+        self._impersonate(data)
+
+    def _impersonate(self, data: bytes) -> None:
+        if self.impostor is None or data == b"":
+            return
+        for m in self._reader_imp.parse_buffer(data) or []:
+            if m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1:
+                o = _codec(*self.impostor)
+                hb = o.heartbeat_encode(mavlink2.MAV_TYPE_QUADROTOR, mavlink2.MAV_AUTOPILOT_PX4, 0, 0,
+                                        mavlink2.MAV_STATE_STANDBY)
+                self._down.sendto(hb.pack(o), self.companion)
+                self.impostor_heartbeats += 1
+
+
+class ParamProxy(ClockProxy):
+    """A UDP proxy that attacks the parameter read at start-up (PARAM_REQUEST_READ /
+    PARAM_VALUE), under the autopilot's own ids (1/1).
+
+    ``spoof``: {name: value}: each request for the name is answered at once by the proxy,
+    ahead of the autopilot, ``copies`` times. ``rewrite``: {name: value}: the autopilot's own
+    answers for the name reach the companion with that value (a corrupted or tampered
+    answer). ``spoofed`` / ``rewritten`` count them."""
+
+    def __init__(self, spoof: dict[str, float] | None = None, rewrite: dict[str, float] | None = None,
+                 copies: int = 1) -> None:
+        super().__init__()
+        self.spoof = dict(spoof or {})
+        self.rewrite = dict(rewrite or {})
+        self.copies = copies
+        self.spoofed = 0
+
+    @staticmethod
+    def _name(m: Any) -> str:
+        raw = m.param_id
+        text = raw.decode(errors="replace") if isinstance(raw, bytes) else str(raw)
+        return text.split("\x00", 1)[0]
+
+    def _from_companion(self, data: bytes, addr: Any) -> None:
+        self.companion = addr
+        self._up.sendto(data)
+        for m in self._reader_up.parse_buffer(data) or []:
+            if m.get_type() == "PARAM_REQUEST_READ" and self._name(m) in self.spoof:
+                name = self._name(m)
+                for _ in range(self.copies):
+                    out = self._sim.param_value_encode(name.encode(), self.spoof[name],
+                                                       mavlink2.MAV_PARAM_TYPE_REAL32, 100, 0)
+                    self._down.sendto(out.pack(self._sim), addr)
+                    self.spoofed += 1
+
+    def _from_mock(self, data: bytes, addr: Any) -> None:
+        if self.companion is None:
+            return
+        msgs = self._reader_down.parse_buffer(data) or []
+        if any(m.get_type() == "PARAM_VALUE" and self._name(m) in self.rewrite for m in msgs):
+            out = b""
+            for m in msgs:
+                if m.get_type() == "PARAM_VALUE" and self._name(m) in self.rewrite:
+                    name = self._name(m)
+                    out += self._sim.param_value_encode(name.encode(), self.rewrite[name], m.param_type,
+                                                        m.param_count, m.param_index).pack(self._sim)
+                    self.rewritten += 1
+                else:
+                    out += bytes(m.get_msgbuf())
+            data = out
+        self._down.sendto(data, self.companion)
