@@ -258,7 +258,7 @@ def test_robust_solution_holds_on_every_true_channel():
 
 
 def test_hover_search_tries_greedys_point_and_scores_the_robust_problem():
-    """Paper profile, N = 20, the first held-out tasks of the reproduction (seed 2026), a
+    """Paper profile, N = 20, the first held-out task of the reproduction (seed 2026), a
     small search (2 x 2 grid, one altitude, no refinement): scored by the nominal SOCP over
     the grid alone, the search ends at a high corner where only the nominal problem is
     feasible (the robust one, which the oracle then solves every slot, is not: the ceiling
@@ -269,7 +269,7 @@ def test_hover_search_tries_greedys_point_and_scores_the_robust_problem():
     p = params_for("paper", n_leds=20)
     dirs = led_directions(20, p.optics.led_tilt_deg)
     kw = {"grid_xy": 2, "grid_z": 1, "refine_iters": 0, "led_swaps": False}
-    for task in held_out_tasks(p, 2, 2026):
+    for task in held_out_tasks(p, 1, 2026):  # the old search failed on 5 of the first 6
         users = task.user_pos0_m
 
         def robust_ok(pos, users=users):

@@ -117,7 +117,7 @@ def test_ctrl_c_mid_sweep_keeps_the_finished_runs_and_the_rerun_continues(tmp_pa
     """SIGINT to a local-pool training sweep after its first model is written: exit 130, one
     line, the worker processes gone; the same command then trains only the runs not finished."""
     args = [sys.executable, "-m", "companion.cli", "train", "--algo", "sac", "--preset", "smoke", "--leds", "1",
-            "--seed", "1", "2", "3", "--steps", "700", "--eval-every", "700", "--eval-tasks", "2", "--no-progress",
+            "--seed", "1", "2", "--steps", "700", "--eval-every", "700", "--eval-tasks", "2", "--no-progress",
             "--workers", "1", "--out", str(tmp_path)]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     proc = subprocess.Popen(args, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -129,8 +129,8 @@ def test_ctrl_c_mid_sweep_keeps_the_finished_runs_and_the_rerun_continues(tmp_pa
     lines = [ln for ln in err.splitlines() if ln.strip()]
     assert proc.returncode == 130 and len(lines) == 1 and lines[0].startswith("uav-vlc train: interrupted:"), err
     kept = len(list(tmp_path.glob("*.pt")))
-    assert 1 <= kept < 3
+    assert kept == 1  # seed 1 written, seed 2 cut off (one worker: one run at a time)
     again = subprocess.run(args, cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
     assert again.returncode == 0, again.stderr[-2000:]
     m = re.search(r"(\d+) runs executed, (\d+) cached, 0 failed", again.stdout)
-    assert m and int(m.group(2)) == kept and int(m.group(1)) == 3 - kept
+    assert m and int(m.group(2)) == 1 and int(m.group(1)) == 1
