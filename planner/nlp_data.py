@@ -11,7 +11,7 @@ import numpy as np
 
 from planner.config import PlannerConfig
 from planner.problem import INF, Problem
-from planner.reach import rule_terms
+from planner.reach import return_flight, rule_terms
 
 NORMAL = "normal"
 FASTEST = "fastest"
@@ -138,24 +138,32 @@ def nlp_bounds(cfg: PlannerConfig, mode: str, q0: np.ndarray, v0: np.ndarray, ho
 
 def initial_guess(cfg: PlannerConfig, q0: np.ndarray, v0: np.ndarray, home: np.ndarray, slots: int,
                    prob: Problem) -> np.ndarray:
-    """Cold start: the straight line to home at constant speed (at most 0.9 V_max)."""
+    """Cold start: the flight that proves home reachable (:func:`planner.reach.return_flight`:
+    brake along v0 to rest, then the fastest straight flight home, scaled to the distance),
+    its first M = min(slots, H) slots; the idle tail at home, at rest.
+
+    Whenever :func:`planner.reach.surely_reachable` holds this point satisfies every
+    constraint of a whole-mission solve (IPOPT then pushes it slightly into the interior of
+    its bounds). (The former guess, the straight line at constant speed with v(0) = v0,
+    broke C4 and C6 in the first slot and sent IPOPT's adaptive barrier update on a
+    200-iteration excursion on some instances, tests/planner/test_properties.py; it took a
+    median 2 fewer iterations elsewhere, benchmarks/cold_start.py.) Outside that case it is
+    still flyable in its first slots and ends short of home.
+    """
     lay, H = prob.lay, prob.H
     M = min(slots, H)
+    pos, vel = return_flight(q0, v0, home, slots, cfg)
     x = np.zeros(lay.nx)
-    frac = np.minimum(np.arange(H + 1) / M, 1.0)[:, None]
-    x[lay.q_idx()] = q0[None, :] + frac * (home - q0)[None, :]
-    vel = (home - q0) / (M * cfg.slot_s)
-    sp = float(np.linalg.norm(vel))
-    if sp > 0.9 * cfg.v_max_m_s:
-        vel *= 0.9 * cfg.v_max_m_s / sp
+    q = np.repeat(home[None, :], H + 1, 0)
     v = np.zeros((H + 1, 3))
-    v[1:M] = vel
-    v[0] = v0
-    a = np.zeros((H + 1, 3))
-    a[:M] = np.diff(v[: M + 1], axis=0) / cfg.slot_s
+    q[: M + 1] = pos[: M + 1]
+    v[: M + 1] = vel[: M + 1]
+    x[lay.q_idx()] = q
     x[lay.v_idx()] = v
     ai, dai = lay.a_idx(), lay.da_idx()
     if ai is not None and dai is not None:
+        a = np.zeros((H + 1, 3))
+        a[:M] = np.diff(v[: M + 1], axis=0) / cfg.slot_s
         x[ai] = a
         x[dai] = np.diff(a, axis=0)
     return x

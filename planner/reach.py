@@ -63,6 +63,12 @@ def rule_holds(q: np.ndarray, v: np.ndarray, home: np.ndarray, r: int, cfg: Plan
     return _in_box(p, cfg, tol) and float(np.linalg.norm(p - home)) <= dist + tol
 
 
+def _brake_slots(v0: np.ndarray, cfg: PlannerConfig) -> int:
+    """m0 = ceil(|v0| / (a tau)): slots to brake from v0 to rest (0 at rest)."""
+    speed = float(np.linalg.norm(v0))
+    return math.ceil(speed / (cfg.a_max_m_s2 * cfg.slot_s) - 1e-12) if speed > 0 else 0
+
+
 def surely_reachable(q0: np.ndarray, v0: np.ndarray, home: np.ndarray, slots: int,
                      cfg: PlannerConfig, tol: float = 1e-9) -> bool:
     """Sufficient test: home is reachable from (q0, v0) in ``slots`` slots.
@@ -71,7 +77,7 @@ def surely_reachable(q0: np.ndarray, v0: np.ndarray, home: np.ndarray, slots: in
     must be in the box), then fly straight home in the remaining slots.
     """
     speed = float(np.linalg.norm(v0))
-    m0 = math.ceil(speed / (cfg.a_max_m_s2 * cfg.slot_s) - 1e-12) if speed > 0 else 0
+    m0 = _brake_slots(v0, cfg)
     if m0 > slots or speed > cfg.v_max_m_s + tol:
         return False
     p = q0 + 0.5 * m0 * cfg.slot_s * v0
@@ -104,31 +110,55 @@ def surely_unreachable(q0: np.ndarray, v0: np.ndarray, home: np.ndarray, slots: 
     return dist > reach + tol
 
 
+def brake_then_fly(q: np.ndarray, v: np.ndarray, home: np.ndarray, slots: int, m: int,
+                   cfg: PlannerConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Brake, then fly straight home: positions [slots+1, 3], node velocities [slots+1, 3].
+
+    Brake linearly along v in m slots (0 <= m <= slots) to rest at p = q + (m tau / 2) v,
+    then fly the straight rest-to-rest (or rest-to-home) profile of :func:`max_speeds`
+    over the n = slots - m slots left, scaled by lam = min(1, |home - p| / D(n)). Every
+    constraint holds (C4 exactly, the speeds of the profile, the braking at |v| / (m tau))
+    and the flight ends at home exactly when |v| <= m a tau, p is in the box and
+    |home - p| <= D(n); otherwise it is the closest such straight flight, ending short of
+    home (or braking harder than a_max).
+    """
+    vel = np.zeros((slots + 1, 3))
+    if m > 0:
+        vel[: m + 1] = (1.0 - np.arange(m + 1) / m)[:, None] * v[None, :]
+    p = q + 0.5 * m * cfg.slot_s * v
+    n = slots - m
+    d = home - p
+    dn = float(np.linalg.norm(d))
+    dist = max_distance_m(n, cfg, cfg.stop_at_home)
+    if n > 0 and dn > 0 and dist > 0:
+        s = min(1.0, dn / dist) * max_speeds(n, cfg, cfg.stop_at_home)
+        vel[m:] = s[:, None] * (d / dn)[None, :]
+    vel[0] = v  # (m = 0 only below 1e-12 a tau: a speed the braking tolerance neglects)
+    pos = np.empty((slots + 1, 3))
+    pos[0] = q
+    pos[1:] = q + np.cumsum(0.5 * cfg.slot_s * (vel[:-1] + vel[1:]), axis=0)
+    return pos, vel
+
+
 def continuation(q: np.ndarray, v: np.ndarray, home: np.ndarray, r: int,
                  cfg: PlannerConfig) -> tuple[np.ndarray, np.ndarray]:
     """The flight the terminal rule promises: positions [r+1, 3], node velocities [r+1, 3].
 
-    Brake linearly along v in m slots to rest at p = q + (m tau / 2) v, then fly the
-    straight rest-to-rest (or rest-to-home) profile of :func:`max_speeds` scaled to the
-    distance |home - p|. Used by the tests to check the rule constructively.
+    :func:`brake_then_fly` with the rule's m = min(ceil(V / (a tau)), r) braking slots.
+    Used by the tests to check the rule constructively.
     """
-    m, _cap, c_p, dist = rule_terms(r, cfg)
-    vel = np.zeros((r + 1, 3))
-    for j in range(m + 1):
-        vel[j] = (1.0 - j / m) * v
-    p = q + c_p * v
-    n = r - m
-    d = home - p
-    dn = float(np.linalg.norm(d))
-    if n > 0 and dn > 0:
-        lam = dn / dist if dist > 0 else 0.0
-        s = lam * max_speeds(n, cfg, cfg.stop_at_home)
-        vel[m:] = s[:, None] * (d / dn)[None, :]
-    pos = np.zeros((r + 1, 3))
-    pos[0] = q
-    for j in range(r):
-        pos[j + 1] = pos[j] + 0.5 * cfg.slot_s * (vel[j] + vel[j + 1])
-    return pos, vel
+    return brake_then_fly(q, v, home, r, rule_terms(r, cfg)[0], cfg)
+
+
+def return_flight(q0: np.ndarray, v0: np.ndarray, home: np.ndarray, slots: int,
+                  cfg: PlannerConfig) -> tuple[np.ndarray, np.ndarray]:
+    """The flight :func:`surely_reachable` proves possible: [slots+1, 3] positions and velocities.
+
+    :func:`brake_then_fly` with m0 = ceil(|v0| / (a tau)) braking slots (at most ``slots``):
+    flyable and ending at home whenever :func:`surely_reachable` holds; the planner's
+    cold start.
+    """
+    return brake_then_fly(q0, v0, home, slots, min(_brake_slots(v0, cfg), slots), cfg)
 
 
 def step_ok(q0: np.ndarray, v0: np.ndarray, w: np.ndarray, home: np.ndarray, slots_left: int,

@@ -11,6 +11,7 @@ from planner import PlannerConfig
 from planner.reach import (
     continuation,
     max_distance_m,
+    return_flight,
     rule_holds,
     step_ok,
     surely_reachable,
@@ -53,6 +54,25 @@ def test_rule_promises_a_flyable_return(r, u, stop):
     if not rule_holds(q, v, home, r, cfg):
         return
     qc, vc = continuation(q, v, home, r, cfg)
+    check_flight_home(qc, vc, home, cfg)
+
+
+@settings(max_examples=300, deadline=None, derandomize=True)
+@given(st.integers(1, 40), st.lists(st.floats(-1, 1), min_size=9, max_size=9), st.booleans(),
+       st.floats(0.0, 1.0))
+def test_surely_reachable_is_proven_by_the_return_flight(slots, u, stop, speed):
+    # the sufficient test's construction (the planner's cold start) is flyable and ends at home
+    cfg = CFG if stop else FREE
+    lo, hi = np.asarray(cfg.lo_m), np.asarray(cfg.hi_m)
+    q0 = lo + (np.asarray(u[:3]) + 1) / 2 * (hi - lo)
+    d = np.asarray(u[3:6])
+    v0 = d / np.linalg.norm(d) * speed * cfg.v_max_m_s if np.linalg.norm(d) > 1e-3 else np.zeros(3)
+    home = lo + (np.asarray(u[6:]) + 1) / 2 * (hi - lo)
+    if not surely_reachable(q0, v0, home, slots, cfg):
+        return
+    qc, vc = return_flight(q0, v0, home, slots, cfg)
+    np.testing.assert_array_equal(qc[0], q0)
+    np.testing.assert_array_equal(vc[0], v0)
     check_flight_home(qc, vc, home, cfg)
 
 
