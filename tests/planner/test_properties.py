@@ -162,7 +162,7 @@ EXPLORE_EXAMPLES = int(os.environ.get("PLANNER_EXPLORE_EXAMPLES", "5000"))
 
 @pytest.mark.explore
 @pytest.mark.slow
-@pytest.mark.timeout(1800)  # 5000 examples take longer than the suite's 300 s per test
+@pytest.mark.timeout(max(1800, EXPLORE_EXAMPLES))  # beyond the suite's 300 s per test
 @settings(max_examples=EXPLORE_EXAMPLES, **{**_settings, "derandomize": False})
 @given(instances(), st.booleans())
 def test_every_constraint_holds_explore(inst, stop):
