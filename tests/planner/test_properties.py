@@ -116,6 +116,10 @@ _settings = dict(deadline=None, suppress_health_check=[HealthCheck.too_slow, Hea
                  derandomize=True)
 
 
+# Example counts: about half of the examples solve a previous call first (about 1.5 plans
+# per example), so 200 / 70 / 400 examples plan about as often as the former 300 / 100 / 600
+# single calls did, and the default run costs about the same.
+
 # Instances on which the planner once failed, replayed by every run. Both are feasible
 # (surely_reachable holds, and the optimum was found by other means: 1485.12 for FOUND_FREE)
 # with a far position goal in a corner; the former cold start (the straight line at constant
@@ -131,14 +135,14 @@ FOUND_STOP = (  # stop_at_home=True; found by a sweep of starts and homes on the
     np.array([59.0, 59.0, 6.0]), 19, None, np.array([-59.0, -59.0, 39.0]), None)
 
 
-@settings(max_examples=300, **_settings)
+@settings(max_examples=200, **_settings)
 @example(FOUND_STOP)
 @given(instances())
 def test_every_constraint_holds(inst):
     _check(inst, stop=True)
 
 
-@settings(max_examples=100, **_settings)
+@settings(max_examples=70, **_settings)
 @example(FOUND_FREE)
 @given(instances())
 def test_every_constraint_holds_without_stop(inst):
@@ -146,12 +150,12 @@ def test_every_constraint_holds_without_stop(inst):
 
 
 @pytest.mark.slow
-@settings(max_examples=600, **_settings)
+@settings(max_examples=400, **_settings)
 @example(FOUND_FREE, False)
 @example(FOUND_STOP, True)
 @given(instances(), st.booleans())
 def test_every_constraint_holds_many(inst, stop):
-    # derandomized like every test of the default run: the same 600 examples each run, so a
+    # derandomized like every test of the default run: the same 400 examples each run, so a
     # failure in CI is a change of the planner, not a new draw. New draws: the explore tier.
     _check(inst, stop=stop)
 
