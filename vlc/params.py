@@ -19,7 +19,7 @@ from dataclasses import dataclass, field, fields, replace
 from typing import Any, Literal
 
 RateModel = Literal["shannon", "imdd"]
-PROFILES = ("physical", "paper")
+PROFILES = ("physical", "paper", "field")
 
 
 def _check_finite(obj: Any) -> None:
@@ -248,6 +248,30 @@ class TaskParams:
 
 
 @dataclass(frozen=True)
+class FieldRanges:
+    """Ranges the ``field`` profile draws each task's hidden conditions from
+    (vlc/field.py ``sample_conditions``; sources in docs/field.md)."""
+
+    payload_max_kg: float = 1.0  # payload uniform in [0, max] beside the airframe's W
+    drag_area_m2: tuple[float, float] = (0.015, 0.09)  # equivalent flat-plate area S_FP, uniform
+    wind_mean_m_s: float = 4.5  # mean of the Rayleigh-distributed steady wind speed
+    wind_max_m_s: float = 10.0  # operating limit: faster steady winds are redrawn
+    gust_scale: float = 1.0  # factor on the Dryden low-altitude gust intensity
+    wind_estimate_std_m_s: float = 0.5  # autopilot wind-estimate error per axis (normal)
+    csi_error_rel: tuple[float, float] = (0.01, 0.15)  # this sortie's delta_csi, uniform
+
+    def __post_init__(self) -> None:
+        _check_finite(self)
+        _nonnegative(self, "payload_max_kg", "wind_mean_m_s", "wind_max_m_s", "gust_scale",
+                      "wind_estimate_std_m_s")
+        for name in ("drag_area_m2", "csi_error_rel"):
+            lo, hi = getattr(self, name)
+            if not 0 < lo <= hi or (name == "csi_error_rel" and hi >= 1):
+                raise ValueError(f"FieldRanges.{name} must be 0 < min <= max"
+                                 f"{' < 1' if name == 'csi_error_rel' else ''}, got {getattr(self, name)!r}")
+
+
+@dataclass(frozen=True)
 class SystemParams:
     """All parameters of one configuration. Use :func:`profile` to build one."""
 
@@ -258,14 +282,17 @@ class SystemParams:
     rotor: RotorParams = field(default_factory=RotorParams)
     flight: FlightParams = field(default_factory=FlightParams)
     task: TaskParams = field(default_factory=TaskParams)
+    field_ranges: FieldRanges | None = None  # the field profile's hidden per-task conditions (vlc/field.py)
 
     def with_(self, **groups: dict[str, Any]) -> SystemParams:
         """Copy with fields of sub-groups replaced: ``p.with_(led={"n_leds": 20})``."""
         out = self
         for group, changes in groups.items():
-            if group not in ("optics", "led", "comm", "rotor", "flight", "task"):
+            if group not in ("optics", "led", "comm", "rotor", "flight", "task", "field_ranges"):
                 raise ValueError(f"unknown parameter group {group!r}")
             sub = getattr(out, group)
+            if sub is None:
+                raise ValueError(f"profile {out.name!r} has no {group!r} group")
             valid = {f.name for f in fields(sub)}
             for k in changes:
                 if k not in valid:
@@ -278,6 +305,8 @@ class SystemParams:
         for g in ("optics", "led", "comm", "rotor", "flight", "task"):
             sub = getattr(self, g)
             out[g] = {f.name: getattr(sub, f.name) for f in fields(sub)}
+        if self.field_ranges is not None:  # absent otherwise: the other profiles' dicts are unchanged
+            out["field_ranges"] = {f.name: getattr(self.field_ranges, f.name) for f in fields(self.field_ranges)}
         return out
 
     @classmethod
@@ -294,6 +323,15 @@ class SystemParams:
                 if isinstance(v, list):
                     sub[k] = tuple(v)
             kwargs[g] = typ(**sub)
+        if d.get("field_ranges") is not None:
+            sub = dict(d["field_ranges"])
+            valid = {f.name for f in fields(FieldRanges)}
+            for k, v in sub.items():
+                if k not in valid:
+                    raise ValueError(f"unknown parameter field_ranges.{k}")
+                if isinstance(v, list):
+                    sub[k] = tuple(v)
+            kwargs["field_ranges"] = FieldRanges(**sub)
         return cls(**kwargs)
 
 
@@ -329,10 +367,22 @@ def paper() -> SystemParams:
     )
 
 
+def field_profile() -> SystemParams:
+    """The physical profile flown in field conditions (docs/field.md): each task also draws
+    hidden conditions (payload, drag area, wind and gusts, the autopilot's wind-estimate
+    error, the CSI-error level) from :class:`FieldRanges`; ``optics.csi_error_rel`` is the
+    design bound the baselines' robust margins assume (the upper end of the range)."""
+    ranges = FieldRanges()
+    return SystemParams(name="field", optics=OpticsParams(csi_error_rel=ranges.csi_error_rel[1]),
+                        field_ranges=ranges)
+
+
 def profile(name: str = "physical") -> SystemParams:
     """Return the named profile; a bad name is a one-line ``ValueError``."""
     if name == "physical":
         return physical()
     if name == "paper":
         return paper()
+    if name == "field":
+        return field_profile()
     raise ValueError(f"unknown profile {name!r}; choose one of {', '.join(PROFILES)}")

@@ -21,6 +21,8 @@ class Observation:
     uav_pos_m, uav_vel_m_s: [3] ENU.
     slots_left: slots until the mission must be back home (>= 0).
     user_pos_m: [K, 3] ENU, when users report positions (None otherwise).
+    wind_estimate_m_s: [2] (east, north) the autopilot's wind estimate, when it reports one
+        (the field profile's policies read it; None: unknown, encoded as no wind).
     """
 
     csi_hat: np.ndarray
@@ -28,6 +30,7 @@ class Observation:
     uav_vel_m_s: np.ndarray
     slots_left: int
     user_pos_m: np.ndarray | None = None
+    wind_estimate_m_s: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         h = np.asarray(self.csi_hat)
@@ -46,6 +49,11 @@ class Observation:
             raise ValueError(
                 f"Observation.user_pos_m must be [K, 3] with K={h.shape[0]}, got {np.shape(self.user_pos_m)}"
             )
+
+        if self.wind_estimate_m_s is not None:
+            w = np.asarray(self.wind_estimate_m_s, dtype=float)
+            if w.shape != (2,) or not np.all(np.isfinite(w)):
+                raise ValueError(f"Observation.wind_estimate_m_s must be 2 finite numbers (east, north), got {w!r}")
 
     @property
     def n_users(self) -> int:
@@ -67,6 +75,9 @@ class Allocation:
     sic_order: [K] user indices in decoding order (ascending effective gain), or None to let
         the model order by the estimate.
     source: name of the allocator that produced it (``"meta-sac"``, ``"greedy"``, ...).
+    policy_input, action_raw: a learned policy's input vector [O] and raw action [D] in
+        [-1, 1] (what adapting it from a flown sortie needs, vlc/alloc/sortie.py); None for
+        the rule-based allocators.
     """
 
     precoder_a: np.ndarray
@@ -75,6 +86,8 @@ class Allocation:
     velocity_wish_m_s: np.ndarray
     sic_order: np.ndarray | None = None
     source: str = ""
+    policy_input: np.ndarray | None = None
+    action_raw: np.ndarray | None = None
 
     @property
     def n_active(self) -> int:

@@ -10,6 +10,7 @@ from typing import Any
 import numpy as np
 
 from vlc._backend import is_torch, torch  # torch imported on first use: tasks are drawn without it
+from vlc.field import FieldConditions, sample_conditions
 from vlc.params import SystemParams
 
 
@@ -21,6 +22,8 @@ class Task:
     velocities (z = 0); users stay in the square ``hotspot_center_m +- hotspot_half_m``
     (they bounce off its sides). uav_start_m: [3] where the mission starts and ends (home).
     seed: the integer the task was generated from (``sample_task`` is reproducible).
+    conditions: the hidden field conditions (vlc/field.py) when the profile has them
+    (``params.field_ranges``, the ``field`` profile), drawn from the same seed; else None.
     """
 
     seed: int
@@ -30,6 +33,7 @@ class Task:
     hotspot_center_m: np.ndarray
     hotspot_half_m: float
     slot_s: float = 1.0
+    conditions: FieldConditions | None = None
 
     @property
     def n_users(self) -> int:
@@ -62,7 +66,10 @@ def sample_task(rng: np.random.Generator | int, params: SystemParams) -> Task:
     (horizontally), the K users uniform in a disc of radius ``hotspot_radius_m`` around it
     at height ``optics.user_height_m``, each walking at a speed uniform in
     ``[0, user_speed_max_m_s]`` with a uniform heading, bouncing inside the hotspot's
-    bounding square. The mission starts and ends at ``flight.home_m``.
+    bounding square. The mission starts and ends at ``flight.home_m``. With
+    ``params.field_ranges`` (the field profile) the task also carries its hidden conditions,
+    :func:`vlc.field.sample_conditions` of the same seed (a separate stream: the users are
+    the physical profile's for that seed).
 
     ``rng``: a numpy Generator (one integer is drawn from it) or an integer seed; the task
     depends only on that integer, so ``sample_task(seed)`` is reproducible anywhere (the
@@ -91,7 +98,8 @@ def sample_task(rng: np.random.Generator | int, params: SystemParams) -> Task:
     vel = np.stack([speed * np.cos(head), speed * np.sin(head), np.zeros(k)], -1)
     return Task(seed=seed, uav_start_m=home.copy(), user_pos0_m=pos0, user_vel_m_s=vel,
                 hotspot_center_m=center, hotspot_half_m=float(tp.hotspot_radius_m),
-                slot_s=params.flight.slot_s)
+                slot_s=params.flight.slot_s,
+                conditions=sample_conditions(seed, params) if params.field_ranges is not None else None)
 
 
 @dataclass(frozen=True)

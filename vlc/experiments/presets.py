@@ -6,7 +6,9 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
-from vlc.params import PROFILES, SystemParams, profile
+from vlc.params import SystemParams, profile
+
+PROFILES = ("physical", "paper")  # the reproduction's profiles (the field profile is docs/field.md's)
 
 # The paper's printed numbers (000_ecd6fc1863a3529d.txt): Table I (EE, "bps/Watts") at
 # N = 1, 10, 20, and the comparisons stated in the abstract and Sec. IV.
