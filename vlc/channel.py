@@ -121,14 +121,19 @@ def los_gain(uav_pos_m: Any, user_pos_m: Any, led_dirs: Any, optics: OpticsParam
     return xp.where(mask, h, xp.zeros_like(h)) if xp is np else torch.where(mask, h, 0.0)
 
 
-def estimate(h: Any, rng: Any, optics: OpticsParams, *, validate: bool = True) -> Any:
+def estimate(h: Any, rng: Any, optics: OpticsParams, *, validate: bool = True, delta: Any = None) -> Any:
     """Imperfect CSI h_hat = h + e with |e_nk| <= delta_csi |h_nk| (E4), same shape as h.
 
     e_nk = delta_csi |h_nk| u_nk with u_nk uniform in [-1, 1], drawn from ``rng``: a
     ``numpy.random.Generator`` for numpy input, a ``torch.Generator`` (or None for
-    torch's default generator is refused: pass one) for torch input.
+    torch's default generator is refused: pass one) for torch input. ``delta``: this
+    slot's delta_csi instead of ``optics.csi_error_rel`` (a number, or [...] broadcast
+    against h's leading axes: the field profile's per-task level), the same draws of u.
     """
-    delta = optics.csi_error_rel
+    if delta is None:
+        delta = optics.csi_error_rel
+    elif not isinstance(delta, float | int):
+        delta = delta[..., None, None]
     if is_torch(h):
         if validate and not isinstance(rng, torch.Generator):
             raise ValueError(f"rng must be a torch.Generator for a torch h, got {type(rng).__name__}")

@@ -105,7 +105,7 @@ def _validate_slot(h_true: Any, h_hat: Any, i_dc_a: Any, params: SystemParams, k
 def evaluate_slot(h_true: Any, h_hat: Any, precoder_a: Any, led_mask: Any, i_dc_a: Any,
                   params: SystemParams, *, speed_m_s: Any = None, pos_m: Any = None,
                   vel_m_s: Any = None, prev_vel_m_s: Any = None, next_pos_m: Any = None,
-                  order: Any = None, validate: bool = True) -> SlotMetrics:
+                  order: Any = None, p_prop_w: Any = None, validate: bool = True) -> SlotMetrics:
     """Score one slot's decision.
 
     h_true, h_hat: [..., K, N] true and estimated gains; precoder_a: [..., N, K] A;
@@ -114,6 +114,8 @@ def evaluate_slot(h_true: Any, h_hat: Any, precoder_a: Any, led_mask: Any, i_dc_
     horizontal norm of ``vel_m_s`` (0 without it). pos_m, next_pos_m, vel_m_s,
     prev_vel_m_s: [..., 3] ENU, used for C4-C7 when given (0 otherwise).
     order: [..., K] SIC order to use instead of sorting on h_hat (e.g. the oracle's).
+    p_prop_w: [...] the slot's propulsion power when the caller has it (the field profile's
+    airspeed in wind, vlc/field.py), instead of Zeng's P(speed) with ``params.rotor``.
     """
     kw = {"speed_m_s": speed_m_s, "pos_m": pos_m, "vel_m_s": vel_m_s,
           "prev_vel_m_s": prev_vel_m_s, "next_pos_m": next_pos_m}
@@ -145,7 +147,7 @@ def evaluate_slot(h_true: Any, h_hat: Any, precoder_a: Any, led_mask: Any, i_dc_
         speed = _norm(v[..., :2]) if v is not None else xp.zeros_like(sum_rate)
     else:
         speed = cv(speed_m_s)
-    p_prop = propulsion_power_w(speed, params.rotor)
+    p_prop = propulsion_power_w(speed, params.rotor) if p_prop_w is None else cv(p_prop_w)
     p_tot = p_led + p_cir + p_prop
     ee = sum_rate / p_tot
 

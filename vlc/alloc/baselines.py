@@ -204,7 +204,8 @@ class OrbitAllocator:
     greedy; home when the slots left require it. Centripetal acceleration v^2 / r =
     2.5 m/s^2 at the defaults, about the planner's 0.4 a_max = 2.4 m/s^2. Defaults from
     benchmarks/orbit_sweep.py (docs/orbit_sweep.md: radius 6.5-14 m, speed 4-6 m/s, climb
-    2-8 m, validation tasks, N = 10 and 20): 10 m at 5 m/s, 6 m higher than greedy's hover
+    2-8 m, validation tasks, N = 10 and 20; the defaults come from vlc.env.orbit.orbit_base per
+    profile): 10 m at 5 m/s, 6 m higher than greedy's hover
     point, is feasible within 0.003 of greedy at N = 10 and above it at N = 20 with 8.0 % and
     7.6 % less P_tot; a 4 m climb saves 0.2 points more at 0.002 less feasibility, and the
     wider or faster circles lose 0.015 or more of the feasible slots at N = 10.
@@ -212,10 +213,19 @@ class OrbitAllocator:
 
     name = "orbit"
 
-    def __init__(self, params: SystemParams, *, orbit_radius_m: float = 10.0, orbit_speed_m_s: float = 5.0,
-                 orbit_climb_m: float = 6.0, radial_gain: float = 1.0, lookahead_slots: float = 1.0) -> None:
+    def __init__(self, params: SystemParams, *, orbit_radius_m: float | None = None,
+                 orbit_speed_m_s: float | None = None, orbit_climb_m: float | None = None,
+                 radial_gain: float | None = None, lookahead_slots: float | None = None) -> None:
         if not isinstance(params, SystemParams):
             raise ValueError(f"OrbitAllocator needs SystemParams, got {type(params).__name__}")
+        from vlc.env.orbit import orbit_base  # the profile's circle (None: its value)
+
+        b = orbit_base(params)
+        orbit_radius_m = b.radius_m if orbit_radius_m is None else orbit_radius_m
+        orbit_speed_m_s = b.speed_m_s if orbit_speed_m_s is None else orbit_speed_m_s
+        orbit_climb_m = b.climb_m if orbit_climb_m is None else orbit_climb_m
+        radial_gain = b.gain if radial_gain is None else radial_gain
+        lookahead_slots = b.lookahead if lookahead_slots is None else lookahead_slots
         for name, v in (("orbit_radius_m", orbit_radius_m), ("orbit_speed_m_s", orbit_speed_m_s)):
             if not v > 0:
                 raise ValueError(f"OrbitAllocator.{name} must be > 0, got {v!r}")
@@ -231,33 +241,45 @@ class OrbitAllocator:
     def decide(self, observation: Observation) -> Allocation:
         from dataclasses import replace
 
-        obs, p = observation, self.params
-        a = self.greedy.decide(obs)
-        if obs.user_pos_m is None or len(obs.user_pos_m) == 0 or _must_go_home(obs, p):
+        a = self.greedy.decide(observation)
+        if observation.user_pos_m is None or len(observation.user_pos_m) == 0 or _must_go_home(observation, self.params):
             return replace(a, source=self.name)
-        lo = np.asarray(p.flight.box_min_m, dtype=float) + p.flight.box_margin_m
-        hi = np.asarray(p.flight.box_max_m, dtype=float) - p.flight.box_margin_m
-        centre = hover_point(obs.user_pos_m, p)
-        centre[2] = min(centre[2] + self.climb, hi[2])
-        vel_now = np.asarray(obs.uav_vel_m_s, dtype=float)
-        # where the wish will start to act: the companion plans from the next slot boundary
-        pos = np.asarray(obs.uav_pos_m, dtype=float) + self.lookahead * p.flight.slot_s * vel_now
-        d = pos[:2] - centre[:2]
-        r = float(np.linalg.norm(d))
-        if r > self.radius + 6.0:  # far away: fly to the circle's nearest point first
-            entry = centre.copy()
-            entry[:2] += self.radius * d / max(r, 1e-9)
-            vel = _toward(np.clip(entry, lo, hi), obs, p)
-        else:
-            u = d / r if r > 1e-6 else np.array([1.0, 0.0])
-            # the slot-mean velocity of a circle is its chord: the tangent turned inwards by
-            # half the angle flown in one slot
-            half = 0.5 * self.speed * p.flight.slot_s / max(self.radius, 1e-9)
-            tangent = np.array([-u[1], u[0]]) * math.cos(half) - u * math.sin(half)
-            vxy = tangent * self.speed + u * self.gain * (self.radius - r)
-            vz = float(np.clip(centre[2] - pos[2], -2.0, 2.0))
-            vel = _limit_velocity(np.array([vxy[0], vxy[1], vz]), np.asarray(obs.uav_vel_m_s, dtype=float), p)
+        vel = orbit_velocity(observation, self.params, self.radius, self.speed, self.climb,
+                             gain=self.gain, lookahead=self.lookahead)
         return replace(a, velocity_wish_m_s=vel, source=self.name)
+
+
+def orbit_velocity(obs: Observation, params: SystemParams, radius: float, speed: float, climb: float,
+                   offset_m: np.ndarray | None = None, *, gain: float = 1.0, lookahead: float = 1.0) -> np.ndarray:
+    """The orbit's velocity wish [3] (OrbitAllocator, with users reported and no need to go
+    home): the circle of ``radius`` at ``speed`` around greedy's hover point moved by
+    ``offset_m`` (east, north) and ``climb`` up, clipped into the box; the batched torch twin
+    is vlc/env/orbit.py ``orbit_velocity_torch``."""
+    p = params
+    lo = np.asarray(p.flight.box_min_m, dtype=float) + p.flight.box_margin_m
+    hi = np.asarray(p.flight.box_max_m, dtype=float) - p.flight.box_margin_m
+    centre = hover_point(obs.user_pos_m, p)  # type: ignore[arg-type]
+    if offset_m is not None:
+        centre[:2] += np.asarray(offset_m, dtype=float)
+    centre[2] += climb
+    centre = np.clip(centre, lo, hi)
+    vel_now = np.asarray(obs.uav_vel_m_s, dtype=float)
+    # where the wish will start to act: the companion plans from the next slot boundary
+    pos = np.asarray(obs.uav_pos_m, dtype=float) + lookahead * p.flight.slot_s * vel_now
+    d = pos[:2] - centre[:2]
+    r = float(np.linalg.norm(d))
+    if r > radius + 6.0:  # far away: fly to the circle's nearest point first
+        entry = centre.copy()
+        entry[:2] += radius * d / max(r, 1e-9)
+        return _toward(np.clip(entry, lo, hi), obs, p)
+    u = d / r if r > 1e-6 else np.array([1.0, 0.0])
+    # the slot-mean velocity of a circle is its chord: the tangent turned inwards by half the
+    # angle flown in one slot
+    half = 0.5 * speed * p.flight.slot_s / max(radius, 1e-9)
+    tangent = np.array([-u[1], u[0]]) * math.cos(half) - u * math.sin(half)
+    vxy = tangent * speed + u * gain * (radius - r)
+    vz = float(np.clip(centre[2] - pos[2], -2.0, 2.0))
+    return _limit_velocity(np.array([vxy[0], vxy[1], vz]), vel_now, p)
 
 
 class RandomAllocator:

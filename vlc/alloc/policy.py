@@ -45,7 +45,8 @@ from vlc.alloc.npz import (
 )
 from vlc.alloc.types import Allocation, Allocator, Observation
 from vlc.env.beam import common_beam_np, led_votes_np, margin_factor
-from vlc.env.spaces import ACTION_MODES, EnvConstants, action_dim, observation_dim
+from vlc.env.orbit import ORBIT_DIMS, margin_factor_db, orbit_parameters
+from vlc.env.spaces import ACTION_MODES, WIND_SCALE_M_S, EnvConstants, action_dim, observation_dim
 from vlc.params import SystemParams
 
 log = logging.getLogger(__name__)
@@ -130,15 +131,17 @@ class PolicyAllocator:
         x = _np_encode(observation, self.c)
         raw = self.net.act_mean(x)
         w, mask, v, order = _np_decode(raw, np.asarray(observation.csi_hat, dtype=np.float64), self.c,
-                                       self.action_mode)
+                                       self.action_mode, observation)
         return Allocation(precoder_a=w, led_mask=mask, i_dc_a=self.c.i_dc_a, velocity_wish_m_s=v,
-                          sic_order=order, source=self.name)
+                          sic_order=order, source=self.name, policy_input=x.astype(np.float32),
+                          action_raw=np.asarray(raw, np.float32))
 
     def decide_torch(self, observation: Observation) -> Allocation:
         """:meth:`decide` through the batched torch code (reference for the numpy path)."""
         import torch
 
         from vlc.env import decode_action, encode_observation
+        from vlc.env.spaces import decision_state_of
 
         self._check(observation)
         with torch.inference_mode():
@@ -146,11 +149,14 @@ class PolicyAllocator:
             ht = torch.from_numpy(h)[None]
             users = (None if observation.user_pos_m is None
                      else torch.as_tensor(np.asarray(observation.user_pos_m, np.float32))[None])
+            wind = (None if observation.wind_estimate_m_s is None
+                    else torch.as_tensor(np.asarray(observation.wind_estimate_m_s, np.float32))[None])
             x = encode_observation(ht, torch.as_tensor(np.asarray(observation.uav_pos_m, np.float32))[None],
                                    torch.as_tensor(np.asarray(observation.uav_vel_m_s, np.float32))[None],
-                                   torch.tensor([float(observation.slots_left)]), self.c, users)
+                                   torch.tensor([float(observation.slots_left)]), self.c, users, wind)
             raw = self.actor.act_mean(x)
-            w, mask, v, order = decode_action(raw, ht, self.c, self.action_mode)  # type: ignore[arg-type]
+            w, mask, v, order = decode_action(raw, ht, self.c, self.action_mode,  # type: ignore[arg-type]
+                                              state=decision_state_of(observation, self.c, torch.float32))
         return Allocation(precoder_a=w[0].double().numpy(), led_mask=mask[0].numpy() > 0.5,
                           i_dc_a=self.c.i_dc_a, velocity_wish_m_s=v[0].double().numpy(),
                           sic_order=None if order is None else order[0].numpy(), source=self.name)
@@ -178,23 +184,33 @@ def _np_encode(obs: Observation, c: EnvConstants) -> np.ndarray:
         f_users = ((np.asarray(obs.user_pos_m, dtype=np.float64) - pos) / half).ravel()
     sl = float(obs.slots_left)
     slack = min(float(np.linalg.norm(home - pos)) / (max(sl, 1.0) * fl.v_max_m_s * fl.slot_s), 2.0)
-    return np.concatenate([f_csi, f_users, (pos - home) / half, vel / fl.v_max_m_s,
-                           [sl / fl.n_slots, slack]])
+    parts = [f_csi, f_users, (pos - home) / half, vel / fl.v_max_m_s, [sl / fl.n_slots, slack]]
+    if c.has_field:  # the autopilot's wind estimate (vlc.env.spaces.encode_observation)
+        wind = np.zeros(2) if obs.wind_estimate_m_s is None else np.asarray(obs.wind_estimate_m_s, np.float64)
+        parts.append(wind / WIND_SCALE_M_S)
+    return np.concatenate(parts)
 
 
-def _np_decode(raw: np.ndarray, h_hat: np.ndarray, c: EnvConstants, action_mode: str
-               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
-    """numpy twin of :func:`vlc.env.decode_action` for one action [D] (see there)."""
+def _np_decode(raw: np.ndarray, h_hat: np.ndarray, c: EnvConstants, action_mode: str,
+               obs: Observation | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
+    """numpy twin of :func:`vlc.env.decode_action` for one action [D] (see there); the
+    orbit-residual action needs the observation ``obs``."""
     raw = np.clip(raw, -1.0, 1.0)
     n, k = c.n_leds, c.n_users
     vmax = c.params.flight.v_max_m_s
     scores, votes = raw[:n], None
-    if action_mode == "common-beam":  # residuals on greedy's votes (vlc/env/beam.py)
+    if action_mode in ("common-beam", "orbit-residual"):  # residuals on greedy's votes (vlc/env/beam.py)
         votes = led_votes_np(h_hat)
         scores = scores + votes / max(float(votes.max()), 1e-300)
     top = np.argsort(-scores, kind="stable")[: c.n_active]
     mask = np.zeros(n, dtype=bool)
     mask[top] = True
+    if action_mode == "orbit-residual":
+        if obs is None:
+            raise ValueError("the orbit-residual action needs the observation")
+        gamma = c.sinr_min * margin_factor_db(np.asarray(raw[n + ORBIT_DIMS:], float))
+        w, order = common_beam_np(h_hat, mask, gamma, c.beam, votes)
+        return w * mask[:, None], mask, _orbit_wish_np(raw[n:n + ORBIT_DIMS], obs, c), order
     v = raw[n:n + 3] * vmax
     v = v * (vmax / max(float(np.linalg.norm(v)), vmax))
     rest = raw[n + 3:]
@@ -225,6 +241,21 @@ def _np_decode(raw: np.ndarray, h_hat: np.ndarray, c: EnvConstants, action_mode:
     row = float(np.abs(w).sum(-1).max())
     w = w * (c.swing_a / max(row, c.swing_a))
     return w * mask[:, None], mask, v, order
+
+
+def _orbit_wish_np(a: np.ndarray, obs: Observation, c: EnvConstants) -> np.ndarray:
+    """The orbit-residual action's velocity wish [3] (vlc/env/orbit.py): the orbit
+    demonstrator's rule (OrbitAllocator.decide) with the decoded circle."""
+    from vlc.alloc.baselines import _limit_velocity, _must_go_home, _toward, orbit_velocity
+
+    p = c.params
+    if _must_go_home(obs, p):
+        return _toward(np.asarray(p.flight.home_m, dtype=float), obs, p)
+    if obs.user_pos_m is None or len(obs.user_pos_m) == 0:
+        return _limit_velocity(np.zeros(3), np.asarray(obs.uav_vel_m_s, dtype=float), p)
+    radius, speed, climb, offset = orbit_parameters(np.asarray(a, float), c.orbit, p)
+    return orbit_velocity(obs, p, float(radius), float(speed), float(climb), np.asarray(offset, float),
+                          gain=c.orbit.gain, lookahead=c.orbit.lookahead)
 
 
 def _meta_of(params: SystemParams, *, algo: str, action_mode: str, hidden: tuple[int, ...],

@@ -28,6 +28,7 @@ import torch
 from vlc.alloc.common import LOG_STD_MAX, LOG_STD_MIN, Actor
 from vlc.alloc.types import Allocation
 from vlc.env import BatchedUavVlcEnv, EnvConstants, sample_tasks
+from vlc.env.orbit import ORBIT_DIMS
 from vlc.params import SystemParams
 
 DEMONSTRATORS = ("orbit", "greedy")
@@ -55,6 +56,8 @@ def raw_action(a: Allocation, c: EnvConstants, action_mode: str) -> np.ndarray:
     demonstrator's allocation; its LED mask must be greedy's, as greedy's and the orbit's are)."""
     vmax = c.params.flight.v_max_m_s
     scores = np.where(np.asarray(a.led_mask, bool), SCORE, -SCORE)
+    if action_mode == "orbit-residual":  # the orbit demonstrator in its own terms: zero residual
+        return np.zeros(c.n_leds + ORBIT_DIMS + c.n_users, dtype=np.float32)
     if action_mode == "common-beam":  # residuals on greedy's votes: 0 keeps greedy's LEDs
         scores = np.zeros(c.n_leds)
     v = np.clip(np.asarray(a.velocity_wish_m_s, float) / vmax, -1.0, 1.0)

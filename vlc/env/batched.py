@@ -21,7 +21,10 @@ from vlc.env.spaces import (
     observation_dim,
 )
 from vlc.env.tasks import Task, TaskBatch, sample_tasks
+from vlc.field import propulsion_power_field_w
 from vlc.params import SystemParams
+
+FIELD_SUBSTEPS = 4  # instants per slot at which the field profile's gusts are sampled for the power
 from vlc.system import evaluate_slot
 
 
@@ -67,9 +70,11 @@ class BatchedUavVlcEnv:
             self.task_rng = np.random.default_rng(int(seed))
         if tasks is None:
             tasks = sample_tasks(self.task_rng, self.params, self.n_envs)
-        tb = tasks if isinstance(tasks, TaskBatch) else TaskBatch.from_tasks(tasks, self.dtype)
+        tb = tasks if isinstance(tasks, TaskBatch) else TaskBatch.from_tasks(tasks, self.dtype, self.params)
         if len(tb) != self.n_envs:
             raise ValueError(f"reset got {len(tb)} tasks for n_envs={self.n_envs}")
+        if self.c.has_field and tb.conditions is None:
+            raise ValueError("the field profile needs tasks with conditions (sample_task with this profile)")
         if tb.user_pos0_m.shape[1] != self.c.n_users:
             raise ValueError(f"tasks have K={tb.user_pos0_m.shape[1]} users, params say {self.c.n_users}")
         self.tasks = tb
@@ -88,7 +93,9 @@ class BatchedUavVlcEnv:
         assert self.tasks is not None
         self.users = self.tasks.user_positions_at(self.slot)
         self.h_true = los_gain(self.pos, self.users, self.led_dirs, self.params.optics, validate=False)
-        self.h_hat = estimate(self.h_true, self.gen, self.params.optics, validate=False)
+        cond = self.tasks.conditions if self.c.has_field else None
+        self.h_hat = estimate(self.h_true, self.gen, self.params.optics, validate=False,
+                              delta=None if cond is None else cond.csi_error_rel)
 
     def slots_left(self) -> torch.Tensor:
         return torch.full((self.n_envs,), float(self.params.flight.n_slots - self.slot), dtype=self.dtype)
@@ -103,25 +110,52 @@ class BatchedUavVlcEnv:
             return self.pos + self.params.flight.slot_s * self.next_mean, self.next_node, left - 1.0
         return self.pos, self.vel, left
 
+    def wind_estimate(self) -> torch.Tensor | None:
+        """The autopilot's wind estimates [B, 2] (field conditions), else None."""
+        if not self.c.has_field or self.tasks is None or self.tasks.conditions is None:
+            return None
+        return self.tasks.conditions.wind_estimate_m_s
+
     def _obs(self) -> torch.Tensor:
         pos, vel, left = self.decision_state()
-        return encode_observation(self.h_hat, pos, vel, left, self.c, self.users)
+        return encode_observation(self.h_hat, pos, vel, left, self.c, self.users, self.wind_estimate())
 
     def observation(self, i: int = 0) -> Observation:
         """Mission ``i``'s current :class:`Observation` (numpy, what ``decide()`` sees)."""
         pos, vel, left = self.decision_state()
+        wind = self.wind_estimate()
         return Observation(csi_hat=self.h_hat[i].double().numpy(), uav_pos_m=pos[i].double().numpy(),
                            uav_vel_m_s=vel[i].double().numpy(), slots_left=int(left[i]),
-                           user_pos_m=self.users[i].double().numpy())
+                           user_pos_m=self.users[i].double().numpy(),
+                           wind_estimate_m_s=None if wind is None else wind[i].double().numpy())
 
     # -- dynamics
+    def field_power(self, v: torch.Tensor) -> torch.Tensor | None:
+        """This slot's propulsion power [B] flying the mean ground velocity ``v`` [B, 3] in the
+        tasks' wind (field conditions; None otherwise): Zeng's P at the airspeed with each
+        task's weight and drag area (vlc/field.py), averaged over FIELD_SUBSTEPS instants of
+        the slot (the gusts change within it)."""
+        if not self.c.has_field:
+            return None
+        cond = self.tasks.conditions  # type: ignore[union-attr]
+        tau = self.params.flight.slot_s
+        t = (self.slot + (torch.arange(FIELD_SUBSTEPS, dtype=self.dtype) + 0.5) / FIELD_SUBSTEPS) * tau
+        wind = cond.wind_at(t)  # [B, S, 2]
+        air = torch.linalg.vector_norm(v[:, None, :2] - wind, dim=-1)
+        p = propulsion_power_field_w(air, cond.weight_n[:, None], cond.drag_area_m2[:, None], self.params.rotor)
+        return p.mean(-1)
+
     def step(self, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, dict[str, Any]]:
         """One slot for every mission with raw actions [B, D] in [-1, 1]."""
         if self.tasks is None:
             raise RuntimeError("call reset() before step()")
         if action.shape != (self.n_envs, self.act_dim):
             raise ValueError(f"action must have shape ({self.n_envs}, {self.act_dim}), got {tuple(action.shape)}")
-        w, mask, v_wish, order = decode_action(action.to(self.dtype), self.h_hat, self.c, self.action_mode)
+        state = None
+        if self.action_mode == "orbit-residual":
+            pos, vel, left = self.decision_state()
+            state = (pos, vel, left, self.users)
+        w, mask, v_wish, order = decode_action(action.to(self.dtype), self.h_hat, self.c, self.action_mode, state)
         return self.step_decoded(w, mask, v_wish, order)
 
     def step_decoded(self, precoder_a: torch.Tensor, led_mask: torch.Tensor, v_wish: torch.Tensor,
@@ -151,7 +185,7 @@ class BatchedUavVlcEnv:
         m = evaluate_slot(self.h_true, self.h_hat, precoder_a.to(self.dtype), led_mask.to(self.dtype),
                           self.c.i_dc_a if i_dc_a is None else i_dc_a, self.params,
                           speed_m_s=speed, pos_m=self.pos, vel_m_s=v, prev_vel_m_s=self.vel_mean,
-                          next_pos_m=nxt, order=order, validate=False)
+                          next_pos_m=nxt, order=order, p_prop_w=self.field_power(v), validate=False)
         r = reward_from_metrics(m, self.c)
         info = {"metrics": m, "pos_m": self.pos, "vel_m_s": v, "v_wish_m_s": v_wish,
                 "h_true": self.h_true, "h_hat": self.h_hat, "users_m": self.users,

@@ -28,6 +28,8 @@ def reward_from_metrics(m: SlotMetrics, c: EnvConstants) -> torch.Tensor:
     """Reward [B] per erratum E2 (see the module docstring)."""
     viol = m.violation.sum(-1)
     feasible_r = -(m.p_tot_w - c.p_lo_w) / (c.p_ref_w - c.p_lo_w)
+    if c.has_field:  # a feasible slot above the field's power envelope still scores above every infeasible one
+        feasible_r = feasible_r.clamp_min(-1.0)
     infeasible_r = -(1.0 + INFEASIBLE_GAP) - torch.log1p(viol)
     return torch.where(m.feasible, feasible_r, infeasible_r)
 

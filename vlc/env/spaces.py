@@ -15,11 +15,12 @@ from vlc.alloc.types import Allocation, Observation
 from vlc.channel import led_directions
 from vlc.dimming import hybrid_dimming, peak_swing_a
 from vlc.env.beam import BeamLimits, common_beam_torch, led_votes_torch, margin_factor
+from vlc.env.orbit import ORBIT_DIMS, OrbitBase, margin_factor_db, orbit_base, orbit_parameters, orbit_velocity_torch
 from vlc.params import SystemParams
 from vlc.power import propulsion_power_w
 
-ActionMode = Literal["full", "structured", "common-beam"]
-ACTION_MODES = ("full", "structured", "common-beam")
+ActionMode = Literal["full", "structured", "common-beam", "orbit-residual"]
+ACTION_MODES = ("full", "structured", "common-beam", "orbit-residual")
 _CSI_FLOOR = 1e-10  # floor of the SNR feature (h = 0 maps to log10(1e-10) = -10)
 
 
@@ -44,6 +45,8 @@ class EnvConstants:
     half_extent_m: tuple[float, float, float]
     led_dirs: np.ndarray = field(repr=False)
     beam: BeamLimits = field(repr=False)  # the common-beam split's limits (vlc/env/beam.py)
+    has_field: bool = False  # field conditions (params.field_ranges): the wind estimate is observed
+    orbit: OrbitBase = field(default_factory=OrbitBase)  # the orbit-residual action's base circle
 
     @classmethod
     def from_params(cls, params: SystemParams) -> EnvConstants:
@@ -53,9 +56,12 @@ class EnvConstants:
         fl = params.flight
         v_grid = np.linspace(0.0, fl.v_max_m_s, 2001)
         p_prop = propulsion_power_w(v_grid, params.rotor)
+        p_prop_lo = p_prop
+        if params.field_ranges is not None:  # the field's power curves (docs/field.md, reward)
+            p_prop, p_prop_lo = field_power_envelope(params)
         p_ref = float(np.max(p_prop)) + params.comm.p_max_w
         led, comm = params.led, params.comm
-        p_lo = (float(np.min(p_prop)) + led.v_led_v * led.phi_conv * int(n_a) * float(i_dc)
+        p_lo = (float(np.min(p_prop_lo)) + led.v_led_v * led.phi_conv * int(n_a) * float(i_dc)
                 + comm.p_cir_fixed_w + comm.p_cir_per_led_w * int(n_a))
         o = params.optics
         snr_scale = (o.responsivity_a_per_w * o.eo_efficiency_w_per_a * swing) ** 2 / params.comm.noise_var_a2
@@ -73,19 +79,40 @@ class EnvConstants:
                    sinr_min=float(sinr_min), noise_amp2=float(noise_amp2),
                    home_m=tuple(float(x) for x in fl.home_m), lo_m=lo, hi_m=hi,  # type: ignore[arg-type]
                    half_extent_m=half, led_dirs=led_directions(n, o.led_tilt_deg),  # type: ignore[arg-type]
-                   beam=BeamLimits.from_params(params, int(n_a), float(i_dc), swing))
+                   beam=BeamLimits.from_params(params, int(n_a), float(i_dc), swing),
+                   has_field=params.field_ranges is not None, orbit=orbit_base(params))
+
+
+def field_power_envelope(params: SystemParams) -> tuple[np.ndarray, np.ndarray]:
+    """(highest, lowest) propulsion power curves of the field profile on an airspeed grid,
+    for the reward's scale (vlc/env/reward.py): the heaviest, most draggy airframe hovering
+    in the strongest steady wind (airspeed up to wind_max) and the lightest, cleanest one
+    anywhere up to V_max + wind_max. Feasible slots above the first score -1 (clamped)."""
+    from vlc.field import G_M_S2, propulsion_power_field_w
+
+    fr = params.field_ranges
+    assert fr is not None
+    w_lo, w_hi = params.rotor.aircraft_weight_n, params.rotor.aircraft_weight_n + fr.payload_max_kg * G_M_S2
+    hi = propulsion_power_field_w(np.linspace(0.0, max(fr.wind_max_m_s, params.flight.v_max_m_s), 2001),
+                                  w_hi, fr.drag_area_m2[1], params.rotor)
+    lo = propulsion_power_field_w(np.linspace(0.0, params.flight.v_max_m_s + fr.wind_max_m_s, 2001),
+                                  w_lo, fr.drag_area_m2[0], params.rotor)
+    return hi, lo
 
 
 def observation_dim(params: SystemParams) -> int:
-    """Size of the policy input: K N (CSI) + 3 K (users) + 3 + 3 + 1 + 1."""
-    return params.comm.n_users * (params.led.n_leds + 3) + 8
+    """Size of the policy input: K N (CSI) + 3 K (users) + 3 + 3 + 1 + 1, plus 2 (the
+    autopilot's wind estimate) with field conditions."""
+    return params.comm.n_users * (params.led.n_leds + 3) + 8 + (2 if params.field_ranges is not None else 0)
 
 
 def action_dim(params: SystemParams, action_mode: ActionMode = "full") -> int:
     """Size of the action: N (LED scores) + 3 (velocity) + N K (full W) or K (structured,
-    common-beam)."""
+    common-beam); orbit-residual: N + 5 (orbit) + K."""
     _check_mode(action_mode)
     n, k = params.led.n_leds, params.comm.n_users
+    if action_mode == "orbit-residual":
+        return n + ORBIT_DIMS + k
     return n + 3 + (n * k if action_mode == "full" else k)
 
 
@@ -95,16 +122,22 @@ def _check_mode(action_mode: str) -> None:
 
 
 # ----------------------------------------------------------------------------- observation
+WIND_SCALE_M_S = 10.0  # the wind estimate's feature scale
+
+
 def encode_observation(h_hat: torch.Tensor, pos_m: torch.Tensor, vel_m_s: torch.Tensor,
                        slots_left: torch.Tensor, c: EnvConstants,
-                       users_m: torch.Tensor | None = None) -> torch.Tensor:
+                       users_m: torch.Tensor | None = None,
+                       wind_m_s: torch.Tensor | None = None) -> torch.Tensor:
     """Policy input [B, K (N + 3) + 8] from h_hat [B, K, N], pos/vel [B, 3], slots_left [B],
     user positions users_m [B, K, 3] (None: unknown, encoded as zeros).
 
     Features: log10 of the full-swing SNR of every gain, ``log10(snr_scale h^2)`` clipped to
     [-10, 10] and divided by 5 (row-major [K, N]); the users' positions relative to the UAV
     divided by the half box extent ([K, 3]); (q - home) / half box extent; v / V_max;
-    slots_left / L; return slack |home - q| / (max(slots_left, 1) V_max tau), capped at 2.
+    slots_left / L; return slack |home - q| / (max(slots_left, 1) V_max tau), capped at 2;
+    with field conditions (``c.has_field``) the autopilot's wind estimate [B, 2] / 10 m/s
+    (None: unknown, encoded as no wind).
     """
     fl = c.params.flight
     b = h_hat.shape[0]
@@ -120,7 +153,11 @@ def encode_observation(h_hat: torch.Tensor, pos_m: torch.Tensor, vel_m_s: torch.
     sl = slots_left.to(pos_m.dtype)
     dist = torch.linalg.vector_norm(home - pos_m, dim=-1)
     slack = (dist / (sl.clamp_min(1.0) * fl.v_max_m_s * fl.slot_s)).clamp_max(2.0)
-    return torch.cat([f_csi, f_users, rel, vel_m_s / fl.v_max_m_s, (sl / fl.n_slots)[:, None], slack[:, None]], -1)
+    parts = [f_csi, f_users, rel, vel_m_s / fl.v_max_m_s, (sl / fl.n_slots)[:, None], slack[:, None]]
+    if c.has_field:
+        parts.append(torch.zeros(b, 2, dtype=pos_m.dtype) if wind_m_s is None
+                     else wind_m_s.to(pos_m.dtype) / WIND_SCALE_M_S)
+    return torch.cat(parts, -1)
 
 
 def observation_vector(obs: Observation, params: SystemParams,
@@ -135,13 +172,15 @@ def observation_vector(obs: Observation, params: SystemParams,
                            torch.as_tensor(np.asarray(obs.uav_pos_m, float))[None],
                            torch.as_tensor(np.asarray(obs.uav_vel_m_s, float))[None],
                            torch.tensor([float(obs.slots_left)]), c,
-                           None if obs.user_pos_m is None else torch.as_tensor(np.asarray(obs.user_pos_m, float))[None])
+                           None if obs.user_pos_m is None else torch.as_tensor(np.asarray(obs.user_pos_m, float))[None],
+                           None if obs.wind_estimate_m_s is None
+                           else torch.as_tensor(np.asarray(obs.wind_estimate_m_s, float))[None])
     return t[0].numpy().astype(np.float32)
 
 
 # ----------------------------------------------------------------------------- action
 def decode_action(raw: torch.Tensor, h_hat: torch.Tensor, c: EnvConstants,
-                  action_mode: ActionMode = "full"
+                  action_mode: ActionMode = "full", state: tuple[torch.Tensor, ...] | None = None
                   ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor | None]:
     """Map raw actions [B, D] in [-1, 1] to (W [B, N, K] A, LED mask [B, N] 0/1,
     v_wish [B, 3] m/s, SIC order [B, K] or None).
@@ -166,18 +205,33 @@ def decode_action(raw: torch.Tensor, h_hat: torch.Tensor, c: EnvConstants,
     (:func:`vlc.env.beam.margin_factor`: 0 dB up to a_k = -0.9, then up to 10 dB at 1) over
     R_min's on the CSI error bound, strongest users admitted first within
     C2 and C3 (vlc/env/beam.py). At a = 0 for the scores and 0 dB it is greedy's allocation.
+
+    ``orbit-residual`` (vlc/env/orbit.py): [N LED residuals, 5 orbit residuals, K margins in
+    dB]; greedy's common beam on the LEDs, the velocity the orbit demonstrator's with the
+    decoded circle. Needs ``state`` = (position [B, 3], node velocity [B, 3], slots left [B],
+    users [B, K, 3]): the observation's (the decision state). At a = 0 it is the orbit's
+    allocation.
     """
     raw = raw.clamp(-1.0, 1.0)
     b = raw.shape[0]
     n, k = c.n_leds, c.n_users
     scores = raw[:, :n]
     votes = None
-    if action_mode == "common-beam":  # residuals on greedy's votes (vlc/env/beam.py)
+    if action_mode in ("common-beam", "orbit-residual"):  # residuals on greedy's votes (vlc/env/beam.py)
         votes = led_votes_torch(h_hat.to(raw.dtype))
         scores = scores + votes / votes.amax(-1, keepdim=True).clamp_min(torch.finfo(raw.dtype).tiny)
     # stable: ties (an LED no user sees, residual 0) go to the lower index, as numpy's argsort
     top = torch.argsort(-scores, dim=-1, stable=True)[:, :c.n_active]
     mask = torch.zeros(b, n, dtype=raw.dtype).scatter_(-1, top, 1.0)
+    if action_mode == "orbit-residual":
+        if state is None:
+            raise ValueError("the orbit-residual action needs the decision state (pos, vel, slots_left, users)")
+        pos, vel, left, users = state
+        radius, speed, climb, offset = orbit_parameters(raw[:, n:n + ORBIT_DIMS].to(pos.dtype), c.orbit, c.params)
+        v_or = orbit_velocity_torch(pos, vel, left, users, radius, speed, climb, offset, c.params, c.orbit)
+        gamma = c.sinr_min * margin_factor_db(raw[:, n + ORBIT_DIMS:])
+        w, order = common_beam_torch(h_hat.to(raw.dtype), mask, gamma, c.beam, c.n_active, votes)
+        return w * mask[:, :, None], mask, v_or.to(raw.dtype), order
     v = raw[:, n:n + 3] * c.params.flight.v_max_m_s
     vn = torch.linalg.vector_norm(v, dim=-1, keepdim=True)
     v = v * (c.params.flight.v_max_m_s / vn.clamp_min(c.params.flight.v_max_m_s))
@@ -216,12 +270,23 @@ def decode_action(raw: torch.Tensor, h_hat: torch.Tensor, c: EnvConstants,
     return w * mask[:, :, None], mask, v, order
 
 
+def decision_state_of(obs: Observation, c: EnvConstants, dtype: torch.dtype | None = None
+                      ) -> tuple[torch.Tensor, ...]:
+    """The orbit-residual decoder's state (pos, vel, slots left, users) of one observation, [1, ...]."""
+    dt = dtype or torch.float64
+    users = obs.user_pos_m if obs.user_pos_m is not None else np.zeros((c.n_users, 3))
+    return (torch.as_tensor(np.asarray(obs.uav_pos_m, float), dtype=dt)[None],
+            torch.as_tensor(np.asarray(obs.uav_vel_m_s, float), dtype=dt)[None],
+            torch.tensor([float(obs.slots_left)], dtype=dt),
+            torch.as_tensor(np.asarray(users, float), dtype=dt)[None])
+
+
 def allocation_from_action(raw: np.ndarray | torch.Tensor, obs: Observation, c: EnvConstants,
                            action_mode: ActionMode = "full", source: str = "") -> Allocation:
     """The :class:`Allocation` of one raw action [D] for observation ``obs``."""
     h = torch.as_tensor(np.asarray(obs.csi_hat, dtype=np.float32))[None]
     r = torch.as_tensor(raw, dtype=torch.float32).reshape(1, -1)
-    w, mask, v, order = decode_action(r, h, c, action_mode)
+    w, mask, v, order = decode_action(r, h, c, action_mode, state=decision_state_of(obs, c))
     return Allocation(precoder_a=w[0].double().numpy(), led_mask=mask[0].numpy() > 0.5,
                       i_dc_a=c.i_dc_a, velocity_wish_m_s=v[0].double().numpy(),
                       sic_order=None if order is None else order[0].numpy(), source=source)

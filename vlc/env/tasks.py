@@ -103,9 +103,61 @@ def sample_task(rng: np.random.Generator | int, params: SystemParams) -> Task:
 
 
 @dataclass(frozen=True)
+class ConditionBatch:
+    """The field conditions (:class:`vlc.field.FieldConditions`) of ``B`` tasks as torch
+    tensors: weight_n [B] all-up weight, drag_area_m2 [B], wind_mean_m_s [B, 2],
+    wind_estimate_m_s [B, 2] (what the autopilot reports), csi_error_rel [B], and the gust
+    modes gust_omega [B, 2, M], gust_phase [B, 2, M], gust_axes [B, 2, 2], gust_amp [B]
+    (FieldConditions._gust_modes), so that :meth:`wind_at` equals ``FieldConditions.wind_at``."""
+
+    weight_n: torch.Tensor
+    drag_area_m2: torch.Tensor
+    wind_mean_m_s: torch.Tensor
+    wind_estimate_m_s: torch.Tensor
+    csi_error_rel: torch.Tensor
+    gust_omega: torch.Tensor
+    gust_phase: torch.Tensor
+    gust_axes: torch.Tensor
+    gust_amp: torch.Tensor
+
+    @classmethod
+    def from_conditions(cls, conds: list[FieldConditions], params: SystemParams,
+                        dtype: torch.dtype) -> ConditionBatch:
+        from vlc.field import N_GUST_MODES
+
+        def st(x: list[Any]) -> torch.Tensor:
+            return torch.as_tensor(np.asarray(x, dtype=float), dtype=dtype)
+
+        modes = [c._gust_modes for c in conds]
+        return cls(weight_n=st([c.weight_n(params.rotor) for c in conds]),
+                   drag_area_m2=st([c.drag_area_m2 for c in conds]),
+                   wind_mean_m_s=st([c.wind_mean_m_s for c in conds]),
+                   wind_estimate_m_s=st([np.add(c.wind_mean_m_s, c.wind_estimate_error_m_s) for c in conds]),
+                   csi_error_rel=st([c.csi_error_rel for c in conds]),
+                   gust_omega=st([m[0] for m in modes]), gust_phase=st([m[1] for m in modes]),
+                   gust_axes=st([m[2] for m in modes]),
+                   gust_amp=st([c.gust_std_m_s * np.sqrt(2.0 / N_GUST_MODES) for c in conds]))
+
+    def wind_at(self, t_s: torch.Tensor | float) -> torch.Tensor:
+        """True wind [B, 2] at time ``t_s`` (scalar) or [B, S, 2] at times ``t_s`` [S]."""
+        t = torch.as_tensor(t_s, dtype=self.gust_omega.dtype)
+        if t.ndim == 0:
+            comp = self.gust_amp[:, None] * torch.cos(t * self.gust_omega + self.gust_phase).sum(-1)  # [B, 2]
+            return self.wind_mean_m_s + torch.einsum("ba,bae->be", comp, self.gust_axes)
+        arg = t[None, :, None, None] * self.gust_omega[:, None] + self.gust_phase[:, None]  # [B, S, 2, M]
+        comp = self.gust_amp[:, None, None] * torch.cos(arg).sum(-1)  # [B, S, 2]
+        return self.wind_mean_m_s[:, None, :] + torch.einsum("bsa,bae->bse", comp, self.gust_axes)
+
+    def select(self, idx: torch.Tensor) -> ConditionBatch:
+        return ConditionBatch(**{f: getattr(self, f)[idx] for f in self.__dataclass_fields__})
+
+
+@dataclass(frozen=True)
 class TaskBatch:
     """``B`` tasks stacked as torch tensors (see :class:`Task`): user_pos0_m [B, K, 3],
-    user_vel_m_s [B, K, 3], hotspot_center_m [B, 3], hotspot_half_m [B], uav_start_m [B, 3]."""
+    user_vel_m_s [B, K, 3], hotspot_center_m [B, 3], hotspot_half_m [B], uav_start_m [B, 3];
+    ``conditions``: their field conditions (:class:`ConditionBatch`) when every task has
+    them, else None."""
 
     seeds: tuple[int, ...]
     uav_start_m: torch.Tensor
@@ -114,12 +166,25 @@ class TaskBatch:
     hotspot_center_m: torch.Tensor
     hotspot_half_m: torch.Tensor
     slot_s: float
+    conditions: ConditionBatch | None = None
 
     @classmethod
-    def from_tasks(cls, tasks: list[Task], dtype: torch.dtype | None = None) -> TaskBatch:
+    def from_tasks(cls, tasks: list[Task], dtype: torch.dtype | None = None,
+                   params: SystemParams | None = None) -> TaskBatch:
+        """Stack ``tasks``; their conditions too when every task has some (``params`` gives
+        the airframe's base weight; the physical rotor when None)."""
         if not tasks:
             raise ValueError("TaskBatch needs at least one task")
         dtype = torch.float32 if dtype is None else dtype
+        has = [t.conditions is not None for t in tasks]
+        if any(has) and not all(has):
+            raise ValueError("TaskBatch: some tasks have field conditions and some do not")
+        conds = None
+        if all(has):
+            from vlc.params import physical
+
+            conds = ConditionBatch.from_conditions([t.conditions for t in tasks],  # type: ignore[misc]
+                                                   params or physical(), dtype)
 
         def st(name: str) -> torch.Tensor:
             return torch.as_tensor(np.stack([np.asarray(getattr(t, name), float) for t in tasks]), dtype=dtype)
@@ -128,7 +193,7 @@ class TaskBatch:
                    user_pos0_m=st("user_pos0_m"), user_vel_m_s=st("user_vel_m_s"),
                    hotspot_center_m=st("hotspot_center_m"),
                    hotspot_half_m=torch.tensor([t.hotspot_half_m for t in tasks], dtype=dtype),
-                   slot_s=tasks[0].slot_s)
+                   slot_s=tasks[0].slot_s, conditions=conds)
 
     def __len__(self) -> int:
         return len(self.seeds)
@@ -144,7 +209,8 @@ class TaskBatch:
         return TaskBatch(seeds=tuple(self.seeds[i] for i in il), uav_start_m=self.uav_start_m[idx],
                          user_pos0_m=self.user_pos0_m[idx], user_vel_m_s=self.user_vel_m_s[idx],
                          hotspot_center_m=self.hotspot_center_m[idx],
-                         hotspot_half_m=self.hotspot_half_m[idx], slot_s=self.slot_s)
+                         hotspot_half_m=self.hotspot_half_m[idx], slot_s=self.slot_s,
+                         conditions=None if self.conditions is None else self.conditions.select(idx))
 
 
 def sample_tasks(rng: np.random.Generator, params: SystemParams, n: int) -> list[Task]:
