@@ -23,9 +23,9 @@ from vlc.env.spaces import (
 from vlc.env.tasks import Task, TaskBatch, sample_tasks
 from vlc.field import propulsion_power_field_w
 from vlc.params import SystemParams
+from vlc.system import evaluate_slot
 
 FIELD_SUBSTEPS = 4  # instants per slot at which the field profile's gusts are sampled for the power
-from vlc.system import evaluate_slot
 
 
 class BatchedUavVlcEnv:

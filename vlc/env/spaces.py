@@ -15,7 +15,14 @@ from vlc.alloc.types import Allocation, Observation
 from vlc.channel import led_directions
 from vlc.dimming import hybrid_dimming, peak_swing_a
 from vlc.env.beam import BeamLimits, common_beam_torch, led_votes_torch, margin_factor
-from vlc.env.orbit import ORBIT_DIMS, OrbitBase, margin_factor_db, orbit_base, orbit_parameters, orbit_velocity_torch
+from vlc.env.orbit import (
+    ORBIT_DIMS,
+    OrbitBase,
+    margin_factor_db,
+    orbit_base,
+    orbit_parameters,
+    orbit_velocity_torch,
+)
 from vlc.params import SystemParams
 from vlc.power import propulsion_power_w
 

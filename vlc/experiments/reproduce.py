@@ -47,6 +47,7 @@ from vlc.experiments.presets import (  # noqa: F401  (re-exported: the command's
     PAPER_HEADLINES,
     PAPER_TABLE1,
     PRESETS,
+    PROFILES,
     TABLE_POLICIES,
     Preset,
     preset_params,
@@ -54,7 +55,6 @@ from vlc.experiments.presets import (  # noqa: F401  (re-exported: the command's
 from vlc.experiments.report import make_figures, render_markdown
 from vlc.experiments.runs import code_digest, execute, plan_evals
 from vlc.experiments.tables import assemble, pinned
-from vlc.experiments.presets import PROFILES
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
