@@ -110,6 +110,11 @@ class Autopilot:
             mavlink2.MAV_TYPE_ONBOARD_CONTROLLER, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0,
             mavlink2.MAV_STATE_ACTIVE))
 
+    def send_payload_power(self, power_w: float) -> None:
+        """NAMED_VALUE_FLOAT "LED_W": what the simulated LED array draws [W], for a simulator's
+        battery (sitl_mock; a real autopilot logs it and measures the load itself)."""
+        self.link.send(self.mav.named_value_float_encode(self._boot_ms(), b"LED_W", float(power_w)))
+
     async def heartbeat_loop(self, period_s: float = 1.0) -> None:
         """Our heartbeat at 1 Hz (mission time) from the first second, forever."""
         while True:

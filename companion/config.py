@@ -42,6 +42,7 @@ class LinkConfig:
     command_retries: int = 3
     telemetry_rate_hz: float = 20.0  # LOCAL_POSITION_NED rate requested
     status_rate_hz: float = 2.0  # SYS_STATUS / BATTERY_STATUS / EXTENDED_SYS_STATE rate
+    battery_rate_hz: float = 5.0  # BATTERY_STATUS rate: the measured power of each slot (companion/battery.py)
     signing_key_file: str = ""  # MAVLink 2 signing key: 64 hex chars, 32 raw bytes or a passphrase
     signing_link_id: int = 0
     forward_url: str = ""  # optional ground-station forward (e.g. udpout://192.168.1.10:14550)
@@ -59,7 +60,7 @@ class LinkConfig:
                 raise _err(s, k, "must be in 0..255", getattr(self, k))
         for k in ("heartbeat_timeout_s", "connect_timeout_s", "reconnect_backoff_min_s",
                   "reconnect_backoff_max_s", "command_timeout_s", "telemetry_rate_hz",
-                  "status_rate_hz"):
+                  "status_rate_hz", "battery_rate_hz"):
             _positive(s, k, getattr(self, k))
         if self.reconnect_backoff_max_s < self.reconnect_backoff_min_s:
             raise _err(s, "reconnect_backoff_max_s", "must be >= reconnect_backoff_min_s",

@@ -28,6 +28,7 @@ import numpy as np
 
 from companion import landing
 from companion.autopilot import Autopilot, SetpointLimits
+from companion.battery import BatteryMeter
 from companion.clock import Clock
 from companion.config import CompanionConfig
 from companion.errors import CompanionError
@@ -47,7 +48,11 @@ from companion.summary import flight_summary
 from companion.takeoff import enter_our_mode, take_off
 from companion.tasks import stop_tasks
 from companion.tlog import TlogWriter
+from companion.transitions import FILE as TRANSITIONS_FILE
+from companion.transitions import TransitionJournal
+from companion.transitions import flight_header as transition_header
 from companion.vehicle import VehicleState
+from companion.wind import WindEstimate
 
 __all__ = ["Companion", "FlightResult", "Phase", "Stage", "summarize"]
 
@@ -93,6 +98,10 @@ class Companion:
         self.state = VehicleState(target_system=cfg.link.target_system,
                                   target_component=cfg.link.target_component, clock=self.clock.now)
         self.health = AutopilotHealth(self.state)
+        # what the battery really delivers and the autopilot's wind estimate (own listeners)
+        self.battery = BatteryMeter(self.clock.now, self.state.is_from_autopilot)
+        self.wind = WindEstimate(self.clock.now, self.state.is_from_autopilot)
+        self.transitions: TransitionJournal | None = None
         self.slots = SlotLoop(self)
         self.failsafes = Failsafes(self)
         self._stage_task: asyncio.Task[Outcome] | None = None
@@ -153,10 +162,13 @@ class Companion:
         self.link.add_listener(self.state.on_message)
         self.link.peer_gate = self.state.is_from_autopilot
         self.link.add_listener(self.health.on_message)
+        self.link.add_listener(self.battery.on_message)
+        self.link.add_listener(self.wind.on_message)
+        self.transitions = TransitionJournal(self.out / TRANSITIONS_FILE, transition_header(self))
         self.ap = Autopilot(self.link, self.state, self.clock, command_timeout_s=cfg.link.command_timeout_s,
                             command_retries=cfg.link.command_retries)
         self.ap.limits = SetpointLimits.from_flight(self.params.flight)
-        watch_logs([self.events_journal, self.slots_journal, tlog],
+        watch_logs([self.events_journal, self.slots_journal, self.transitions.journal, tlog],
                    lambda name, error: self.event("log_write_failed", file=name, error=error))
         guards = build_guards(cfg.safety, self.params.flight) if cfg.safety.guard else None
         self.stream = SetpointStream(self.ap, self.clock, cfg.mission.setpoint_rate_hz, guards)
@@ -298,6 +310,8 @@ class Companion:
     def _finish(self, result: FlightResult) -> None:
         self.events_journal.close()
         self.slots_journal.close()
+        if self.transitions is not None:
+            self.transitions.close()
         from companion.records import write_parquet
 
         try:
@@ -308,4 +322,7 @@ class Companion:
         if getattr(self, "ap", None) is not None:
             result.summary["rejections"] = io_summary(self.link, self.state, self.ap)
         result.summary["log_failures"] = log_failures(
-            [self.events_journal, self.slots_journal, self.link.tlog if getattr(self, "link", None) else None])
+            [self.events_journal, self.slots_journal, self.link.tlog if getattr(self, "link", None) else None,
+             self.transitions.journal if self.transitions is not None else None])
+        result.summary["battery_telemetry"] = self.battery.stats()
+        result.summary["wind_estimate"] = self.wind.stats()

@@ -67,6 +67,33 @@ class SlotRecord:
     score: SlotScore | None = None  # None: scoring failed (logged)
     kinematics: Kinematics | None = None  # filled at the end of the slot
     interrupted: bool = False  # the slot's wait ended early on a supervisor alarm
+    # measured at the end of the slot from the autopilot's battery telemetry
+    # (companion.battery.PowerReading; None: no meter)
+    power: Any = None
+    avionics_power_w: float = 0.0  # the constant load beside propulsion and LEDs (RotorParams)
+    wind_estimate_m_s: np.ndarray | None = None  # the autopilot's (east, north) estimate the policy saw
+    policy_input: np.ndarray | None = None  # the policy's input vector [O] (Allocation.policy_input)
+    action_raw: np.ndarray | None = None  # its raw action [D] (None: a fallback or a rule-based allocator)
+
+    def measured(self) -> dict[str, Any]:
+        """The slot's measured power: ``p_battery_w`` (mean V x I over the slot),
+        ``p_tot_measured_w`` (minus the avionics: LEDs, circuits and propulsion as measured)
+        and ``p_prop_measured_w`` (minus the model's LED and circuit power too); None where
+        the battery telemetry did not measure the slot (``p_battery_reason``)."""
+        r = self.power
+        pb = None if r is None else r.power_w
+        out: dict[str, Any] = {
+            "p_battery_w": pb, "p_battery_samples": 0 if r is None else r.samples,
+            "p_battery_source": "" if r is None else r.source,
+            "p_battery_coverage": 0.0 if r is None else round(float(r.coverage), 4),
+            "p_battery_reason": "no_meter" if r is None else r.reason,
+            "p_tot_measured_w": None, "p_prop_measured_w": None,
+        }
+        if pb is not None:
+            out["p_tot_measured_w"] = pb - self.avionics_power_w
+            if self.score is not None:
+                out["p_prop_measured_w"] = pb - self.avionics_power_w - self.score.p_led_w - self.score.p_cir_w
+        return out
 
     def row(self) -> dict[str, Any]:
         """The on-disk record (``slots.jsonl`` line / ``slots.parquet`` row)."""
@@ -86,6 +113,10 @@ class SlotRecord:
         if self.kinematics is not None:
             out.update(asdict(self.kinematics))
         out["interrupted"] = self.interrupted
+        out.update(self.measured())
+        we = self.wind_estimate_m_s
+        out["wind_est_east_m_s"] = None if we is None else float(we[0])
+        out["wind_est_north_m_s"] = None if we is None else float(we[1])
         return out
 
 
@@ -156,8 +187,13 @@ def summarize(slots: list[dict[str, Any]], events: list[dict[str, Any]], params:
     sr, pt, ee = col("sum_rate_bit_s_hz"), col("p_tot_w"), col("ee_bit_j_hz")
     feas = [bool(r["feasible"]) for r in slots if "feasible" in r]
     vs, acc = col("max_speed_m_s"), col("max_accel_m_s2")
+    pb, pm = col("p_battery_w"), col("p_tot_measured_w")
     out: dict[str, Any] = {
         "feasible_slot_fraction": float(np.mean(feas)) if feas else float("nan"),
+        # measured from the autopilot's battery telemetry over the slots it covered
+        "mean_p_battery_w": float(np.mean(pb)) if pb.size else float("nan"),
+        "mean_p_tot_measured_w": float(np.mean(pm)) if pm.size else float("nan"),
+        "p_battery_slots": int(pb.size),
         "mean_sum_rate_bit_s_hz": float(np.nanmean(sr)) if sr.size else float("nan"),
         "mean_power_w": float(np.nanmean(pt)) if pt.size else float("nan"),
         # EE of the mission: total bits per Hz over total energy (both summed over slots).

@@ -92,6 +92,7 @@ class SlotLoop:
             rec.interrupted = await c.wait_mission_time(t_slot + self.slot_s - clock.now())
             rec.kinematics = kinematics(st.history, vt0, st.pos_time_s, c.params.flight.box_min_m,
                                         c.params.flight.box_max_m)
+            rec.power = c.battery.mean_power(t_slot, clock.now())  # what the battery delivered
             self.record(rec)
             slot += 1
             result.slots = slot
@@ -123,6 +124,7 @@ class SlotLoop:
         """observe -> decide -> plan -> command -> record."""
         c = self.c
         ch: SlotChannel = c.users.channel(slot, pos)                          # observe
+        wind = c.wind.estimate()
         t_next = t_slot + self.slot_s
         if slots_left > 1:
             # The velocity wish is flown from the next slot boundary (the plan starts there),
@@ -130,9 +132,9 @@ class SlotLoop:
             # the MDP does (vlc/env/batched.py, FlightParams.actuation_delay_slots); the
             # LEDs and the CSI are this slot's.
             start_pos, start_vel, start_acc = self.plan_start(t_slot, t_next, pos, vel)
-            obs = observation(ch, start_pos, start_vel, slots_left - 1)
+            obs = observation(ch, start_pos, start_vel, slots_left - 1, wind)
         else:
-            obs = observation(ch, pos, vel, slots_left)
+            obs = observation(ch, pos, vel, slots_left, wind)
         alloc, decision_ms, fallback = await self.decider.decide(obs)        # decide
         traj, planner_ms, plan_status = None, float("nan"), "not_needed"
         if slots_left > 1:                                                    # plan
@@ -142,6 +144,9 @@ class SlotLoop:
             self.command_motion(traj, t_next)                                 # command
         await self.command_leds(alloc)
         score = self.score(ch, obs, alloc, pos, vel)
+        if score is not None and isinstance(c.leds, SimulationLedDriver):
+            # simulated LEDs: tell the simulator what they draw from the flight battery
+            c.ap.send_payload_power(score.p_led_w + score.p_cir_w)
         self._prev_vel = vel
         return SlotRecord(                                                    # record
             slot=slot, t_s=t_slot, wall_unix_s=time.time(), mode=c.state.mode_name,
@@ -152,7 +157,8 @@ class SlotLoop:
             n_active=int(np.count_nonzero(alloc.led_mask)), i_dc_a=float(alloc.i_dc_a),
             led_mask=[bool(x) for x in np.asarray(alloc.led_mask)], battery_pct=c.state.battery_pct,
             user_pos_m=None if ch.user_pos_m is None else np.asarray(ch.user_pos_m).ravel().tolist(),
-            score=score)
+            score=score, avionics_power_w=c.params.rotor.avionics_power_w, wind_estimate_m_s=wind,
+            policy_input=getattr(alloc, "policy_input", None), action_raw=getattr(alloc, "action_raw", None))
 
     def plan_start(self, t_slot: float, t_next: float, pos: np.ndarray,
                    vel: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -227,6 +233,8 @@ class SlotLoop:
         row = rec.row()
         c.slot_records.append(row)
         c.slots_journal.write(row)
+        if c.transitions is not None:
+            c.transitions.write(rec)
         if c.mqtt is not None:
             c.mqtt.publish("slot", {k: row.get(k) for k in MQTT_SLOT_KEYS})
         if c.on_slot is not None:

@@ -25,6 +25,7 @@ from companion.autopilot import wait_for_condition
 from companion.errors import LinkTimeout
 from companion.phases import Outcome, Phase
 from companion.safety import build_guards
+from companion.vehicle import FlavorName
 
 if TYPE_CHECKING:
     from companion.mission import Companion
@@ -32,6 +33,8 @@ if TYPE_CHECKING:
 
 #: a progress line at most this often while something is still missing [wall s]
 PROGRESS_EVERY_S = 5.0
+#: the message each autopilot sends its wind estimate in
+WIND_MESSAGE = {FlavorName.ARDUPILOT: mavlink2.MAVLINK_MSG_ID_WIND, FlavorName.PX4: mavlink2.MAVLINK_MSG_ID_WIND_COV}
 
 
 async def start_up(c: Companion) -> Outcome:
@@ -47,9 +50,11 @@ async def start_up(c: Companion) -> Outcome:
     c.set_phase(Phase.CONFIGURING)
     rates = {mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED: cfg.link.telemetry_rate_hz,
              mavlink2.MAVLINK_MSG_ID_SYS_STATUS: cfg.link.status_rate_hz,
-             mavlink2.MAVLINK_MSG_ID_BATTERY_STATUS: cfg.link.status_rate_hz,
+             mavlink2.MAVLINK_MSG_ID_BATTERY_STATUS: max(cfg.link.status_rate_hz, cfg.link.battery_rate_hz),
              mavlink2.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: cfg.link.status_rate_hz,
-             mavlink2.MAVLINK_MSG_ID_HOME_POSITION: 0.5}
+             mavlink2.MAVLINK_MSG_ID_HOME_POSITION: 0.5,
+             # the wind estimate: ArduPilot's WIND, PX4's WIND_COV (companion/wind.py)
+             WIND_MESSAGE[st.flavor.name]: 1.0}
     for msg_id, hz in rates.items():
         await ap.set_message_interval(msg_id, hz)
     await use_autopilot_params(c)

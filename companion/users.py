@@ -47,21 +47,32 @@ class SimulatedUsers:
 
     name = "simulated"
 
-    def __init__(self, params: SystemParams, seed: int = 0) -> None:
+    def __init__(self, params: SystemParams, seed: int = 0, *, csi_draw: int = 0, conditions: Any = None) -> None:
+        """``seed``: the task (users' walk; on the field profile also its hidden conditions);
+        ``csi_draw``: which draw of the CSI errors (0 = the demo's; a second sortie of the
+        same task uses 1: the same users and conditions, fresh CSI errors); ``conditions``:
+        field conditions that replace the task's own (``vlc.field.FieldConditions``); their
+        ``csi_error_rel`` is the CSI error the estimate really has."""
+        from dataclasses import replace
+
         from vlc.channel import led_directions
         from vlc.env.tasks import sample_task
 
         self.params = params
         self.task = sample_task(np.random.default_rng(seed), params)
-        self.rng = np.random.default_rng(seed + 1_000_003)
+        self.conditions = conditions if conditions is not None else self.task.conditions
+        self.csi_draw = csi_draw
+        self.rng = np.random.default_rng(seed + 1_000_003 if csi_draw == 0 else [seed, 1_000_003, csi_draw])
         self.led_dirs = led_directions(params.led.n_leds, params.optics.led_tilt_deg)
+        self._optics = (replace(params.optics, csi_error_rel=float(self.conditions.csi_error_rel))
+                        if self.conditions is not None else params.optics)
 
     def channel(self, slot: int, uav_pos_m: np.ndarray) -> SlotChannel:
         from vlc.channel import estimate, los_gain
 
         users = self.task.user_positions_at(slot)
         h = los_gain(np.asarray(uav_pos_m, float), users, self.led_dirs, self.params.optics)
-        h_hat = estimate(h, self.rng, self.params.optics)
+        h_hat = estimate(h, self.rng, self._optics)
         return SlotChannel(np.asarray(h), np.asarray(h_hat), users)
 
 
@@ -198,7 +209,10 @@ class ReportStore:
                 "dropped_total": int(sum(self.dropped.values()))}
 
 
-def observation(ch: SlotChannel, pos_m: np.ndarray, vel_m_s: np.ndarray, slots_left: int) -> Observation:
+def observation(ch: SlotChannel, pos_m: np.ndarray, vel_m_s: np.ndarray, slots_left: int,
+                wind_estimate_m_s: np.ndarray | None = None) -> Observation:
+    """The allocator's view of one slot; ``wind_estimate_m_s``: the autopilot's wind estimate
+    (east, north) m/s (companion.wind), None when it sends none."""
     return Observation(csi_hat=ch.h_hat, uav_pos_m=np.asarray(pos_m, float),
                        uav_vel_m_s=np.asarray(vel_m_s, float), slots_left=int(slots_left),
-                       user_pos_m=ch.user_pos_m)
+                       user_pos_m=ch.user_pos_m, wind_estimate_m_s=wind_estimate_m_s)

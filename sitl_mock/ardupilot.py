@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING, Any, ClassVar
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from sitl_mock.air import ardupilot_wind
 from sitl_mock.modes import Behaviour, Mode
 from sitl_mock.parameters import ParamSpec, integer, real
 from sitl_mock.personality import ACCEPTED, DENIED, FAILED, Personality, Result
@@ -101,6 +102,11 @@ PARAMS: tuple[ParamSpec, ...] = (
     real("FENCE_RADIUS", 300.0, 30.0, 10000.0, "circular fence radius [m]"),
     real("FENCE_ALT_MAX", 100.0, 10.0, 1000.0, "fence maximum altitude [m]"),
     integer("SYSID_THISMAV", 1, 1, 255, "MAVLink system id (read-only in the mock)"),
+    # EKF3 drag fusion (AP_NavEKF3_Measurements.cpp SampleDragData: on when a BCOEF > 1 or
+    # MCOEF > 0.001): without it the wind states are inhibited and WIND reports 0
+    real("EK3_DRAG_BCOEF_X", 0.0, 0.0, 1000.0, "ballistic coefficient X for drag fusion [kg/m^2] (0 off)"),
+    real("EK3_DRAG_BCOEF_Y", 0.0, 0.0, 1000.0, "ballistic coefficient Y for drag fusion [kg/m^2] (0 off)"),
+    real("EK3_DRAG_MCOEF", 0.0, 0.0, 1.0, "momentum (rotor) drag coefficient for drag fusion [1/s] (0 off)"),
 )
 
 #: REQUEST_DATA_STREAM groups -> messages the mock can produce
@@ -110,8 +116,18 @@ STREAM_GROUPS: dict[int, tuple[int, ...]] = {
     mavlink.MAV_DATA_STREAM_POSITION: (33, 32),  # GLOBAL_POSITION_INT, LOCAL_POSITION_NED
     mavlink.MAV_DATA_STREAM_EXTRA1: (30,),  # ATTITUDE
     mavlink.MAV_DATA_STREAM_EXTRA2: (74,),  # VFR_HUD
-    mavlink.MAV_DATA_STREAM_EXTRA3: (2, 147, 193),  # SYSTEM_TIME, BATTERY_STATUS, EKF_STATUS_REPORT
+    # SYSTEM_TIME, BATTERY_STATUS, EKF_STATUS_REPORT, WIND (GCS_MAVLink_Parameters.cpp STREAM_EXTRA3_msgs)
+    mavlink.MAV_DATA_STREAM_EXTRA3: (2, 147, 193, 168),
 }
+
+
+#: docs/deploy.md section 4, ArduPilot (Copter): the companion sends as system 1; the wind
+#: estimate (EKF3 drag fusion) for this airframe: the mock's rotor drag 0.3 1/s and
+#: BCOEF = m / S_FP = 2.04 kg / 0.0151 m^2 (sitl_mock/vehicle.py)
+DEPLOY_PARAMS: dict[str, float] = {
+    "GUID_TIMEOUT": 0.1, "PSC_JERK_XY": 10.0, "WPNAV_ACCEL": 350.0, "WPNAV_ACCEL_Z": 250.0,
+    "PSC_ANGLE_MAX": 25.0, "MAV_GCS_SYSID": 1, "FS_GCS_ENABLE": 5,
+    "EK3_DRAG_BCOEF_X": 135.0, "EK3_DRAG_BCOEF_Y": 135.0, "EK3_DRAG_MCOEF": 0.3}
 
 
 def lean_angle_max_deg(p: Any) -> float:
@@ -129,10 +145,7 @@ class ArduCopter(Personality):
     land_mode = "LAND"
     rtl_mode = "RTL"
     params = PARAMS
-    # docs/deploy.md section 4, ArduPilot (Copter): the companion sends as system 1
-    deploy_params: ClassVar[Mapping[str, float]] = {
-        "GUID_TIMEOUT": 0.1, "PSC_JERK_XY": 10.0, "WPNAV_ACCEL": 350.0, "WPNAV_ACCEL_Z": 250.0,
-        "PSC_ANGLE_MAX": 25.0, "MAV_GCS_SYSID": 1, "FS_GCS_ENABLE": 5}
+    deploy_params: ClassVar[Mapping[str, float]] = DEPLOY_PARAMS
     default_rates_hz: ClassVar[Mapping[int, float]] = {0: 1.0}  # HEARTBEAT only
     stream_groups = STREAM_GROUPS
     flight_sw_version = (4 << 24) | (7 << 16) | (0 << 8) | 0  # 4.7.0-dev
@@ -404,7 +417,8 @@ class ArduCopter(Personality):
                 ap.statustext(2, f"PreArm: {text}")
 
     def extra_messages(self) -> dict[int, Any]:
-        return {mavlink.MAVLINK_MSG_ID_EKF_STATUS_REPORT: self.ekf_status_report}
+        return {mavlink.MAVLINK_MSG_ID_EKF_STATUS_REPORT: self.ekf_status_report,
+                mavlink.MAVLINK_MSG_ID_WIND: lambda: ardupilot_wind(self.ap)}
 
     def ekf_status_report(self) -> Any:
         """EKF_STATUS_REPORT (ArduPilot's EXTRA3 stream group); variances as in the reference

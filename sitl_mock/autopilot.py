@@ -30,6 +30,7 @@ from typing import Any
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from sitl_mock import transport
+from sitl_mock.air import Air
 from sitl_mock.commands import CommandTable, MessageTable
 from sitl_mock.config import Faults, MockConfig, MockError
 from sitl_mock.flight import Flight
@@ -46,6 +47,8 @@ __all__ = ["Faults", "MockAutopilot", "MockConfig", "MockError"]
 log = logging.getLogger(__name__)
 
 LOCKSTEP_RELEASE_S = 5.0  # wall seconds of silence from the time master before the wall clock takes over
+PAYLOAD_POWER_HOLD_S = 2.0  # a payload power report (NAMED_VALUE_FLOAT "LED_W") counts this long
+PAYLOAD_POWER_MAX_W = 2000.0  # larger reports are refused (counters["bad_payload_power"])
 _SUBSTEPS_PER_YIELD = 5  # at most 0.1 s of sim between two looks at the sockets
 
 # MAV_LANDED_STATE
@@ -79,6 +82,11 @@ class MockAutopilot:
             rotor = profile(self.config.profile).rotor
         except ValueError as exc:
             raise MockError(str(exc)) from None
+        self.conditions = self.config.conditions()  # vlc.field.FieldConditions or None
+        if self.conditions is not None:
+            rotor = self.conditions.rotor(rotor)  # the task's all-up weight and drag area
+        self.air = Air(self.conditions, lambda: self.faults)
+        self.payload_power: tuple[float, float] | None = None  # (sim time, W) of the last report
         cap = self.config.battery_capacity_wh
         self.vehicle = PointMass(
             rotor=rotor, battery=Battery(cap, cap * self.config.battery_start_pct / 100.0),
@@ -94,7 +102,7 @@ class MockAutopilot:
         self.counters: dict[str, int] = {
             "rx_packets": 0, "rx_bad": 0, "rx_dropped_fault": 0, "rx_rejected_signature": 0,
             "tx_packets": 0, "tx_dropped_fault": 0, "bad_setpoints": 0, "handler_errors": 0,
-            "commands": 0, "duplicate_commands": 0,
+            "commands": 0, "duplicate_commands": 0, "bad_payload_power": 0,
         }
         self.statustexts: deque[tuple[float, int, str]] = deque(maxlen=200)
         # failsafe state shared by the personalities
@@ -227,7 +235,9 @@ class MockAutopilot:
         try:
             self._supervise(t)
             target = self.flight.control()
-            self.vehicle.step(dt, target, self.faults.wind_ned_m_s)
+            pp = self.payload_power
+            self.vehicle.payload_power_w = pp[1] if pp is not None and t - pp[0] <= PAYLOAD_POWER_HOLD_S else 0.0
+            self.vehicle.step(dt, target, self.air.wind_ned(t))
             self.flight.after_physics(t)
         except Exception:  # a flight loop never dies on a bug in one branch
             self.counters["handler_errors"] += 1

@@ -10,11 +10,13 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
+import json
 import logging
+import math
 import signal
 import sys
 from collections.abc import Sequence
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     from sitl_mock.autopilot import Faults, MockConfig
@@ -57,6 +59,29 @@ def _wind(text: str) -> tuple[float, float, float]:
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected N,E[,D] in m/s, got {text!r}") from None
     return vals[0], vals[1], vals[2]
+
+
+def _pair(text: str) -> tuple[float, float]:
+    parts = text.split(",")
+    try:
+        if len(parts) != 2:
+            raise ValueError
+        a, b = (float(x) for x in parts)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected N,E in m/s, got {text!r}") from None
+    if not (math.isfinite(a) and math.isfinite(b)):
+        raise argparse.ArgumentTypeError(f"expected finite numbers, got {text!r}")
+    return a, b
+
+
+def _nonneg(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not (math.isfinite(v) and v >= 0):
+        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text!r}")
+    return v
 
 
 def _key(text: str) -> bytes:
@@ -102,7 +127,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "(its ts1 = the sim time to reach, ns): the companion's lock-step mode")
     parser.add_argument("--home", type=_home, default=DEFAULT_HOME, metavar="LAT,LON,ALT",
                         help="home (deg, deg, m AMSL); LOCAL_NED origin (default %(default)s)")
-    parser.add_argument("--profile", choices=("physical", "paper"), default="physical",
+    parser.add_argument("--profile", choices=("physical", "paper", "field"), default="physical",
                         help="vlc.params profile whose rotor drives the battery (default physical)")
     parser.add_argument("--battery-capacity-wh", type=_positive, default=74.0, metavar="WH",
                         help="usable pack energy in Wh (default 74 = 4S 5000 mAh)")
@@ -133,7 +158,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="drop each packet with probability P in [0, 1)")
     g.add_argument("--fault-health", action="append", default=[], choices=HEALTH_NAMES, metavar="NAME",
                    help=f"report a failed sensor ({', '.join(HEALTH_NAMES)}), repeatable")
-    g.add_argument("--wind", type=_wind, default=(0.0, 0.0, 0.0), metavar="N,E[,D]", help="constant wind m/s NED")
+    g.add_argument("--wind", type=_wind, default=None, metavar="N,E[,D]",
+                   help="steady wind m/s NED (the velocity the air moves with); with field conditions "
+                        "it replaces their steady wind")
+    f = parser.add_argument_group("field conditions (docs/sitl_mock.md; vlc.field.FieldConditions)")
+    f.add_argument("--field-seed", type=int, default=None, metavar="S",
+                   help="the conditions of field-profile task S (vlc.field.sample_conditions)")
+    f.add_argument("--field-file", default=None, metavar="FILE",
+                   help="the conditions from a JSON file (FieldConditions.to_dict(), as uav-vlc demo writes it)")
+    f.add_argument("--payload-kg", type=_nonneg, default=None, metavar="KG", help="payload beside the airframe")
+    f.add_argument("--drag-area-m2", type=_positive, default=None, metavar="M2",
+                   help="equivalent flat-plate drag area S_FP (Zeng's d0 s A = 0.0151)")
+    f.add_argument("--gust-std", type=_nonneg, default=None, metavar="M_S", help="along-wind gust std [m/s]")
+    f.add_argument("--gust-tau", type=_positive, default=None, metavar="S", help="gust correlation time [s]")
+    f.add_argument("--wind-estimate-error", type=_pair, default=None, metavar="N,E",
+                   help="what the autopilot's wind estimate is off by [m/s, NED]")
 
 
 def _build(args: argparse.Namespace) -> tuple[MockConfig, Faults]:
@@ -144,17 +183,65 @@ def _build(args: argparse.Namespace) -> tuple[MockConfig, Faults]:
 
     params: dict[str, float] = dict(personality_class(args.flavor).deploy_params) if args.deploy_params else {}
     params.update(parse_param_assignment(p) for p in args.param)
+    conditions, wind = field_conditions(args)
     faults = Faults(
         link_drops=list(args.fault_link_drop), heartbeat_silences=list(args.fault_heartbeat_silence),
         deny_commands=set(args.fault_deny_command), packet_loss=args.fault_packet_loss,
-        failed_health=set(args.fault_health), wind_ned_m_s=args.wind)
+        failed_health=set(args.fault_health), wind_ned_m_s=wind)
     config = MockConfig(
         flavor=args.flavor, links=tuple(args.mavlink or DEFAULT_LINKS), sysid=args.sysid,
         speedup=args.speedup, home=args.home, profile=args.profile,
         battery_capacity_wh=args.battery_capacity_wh, battery_start_pct=args.battery_start_pct,
         params=params, ready_after_s=args.ready_after, signing_key=args.signing_key, seed=args.seed,
-        lockstep=args.lockstep)
+        lockstep=args.lockstep, field_conditions=conditions)
     return config, faults
+
+
+def field_conditions(args: argparse.Namespace) -> tuple[dict[str, Any] | None, tuple[float, float, float]]:
+    """(the conditions' dict or None, the constant fault wind NED) from the options:
+    ``--field-seed`` / ``--field-file`` first, then each explicit option replaces its value;
+    explicit options alone start from still air with the profile's airframe. Without any
+    field option ``--wind`` is the old constant wind (a fault, estimated exactly)."""
+    from sitl_mock.config import MockError
+
+    wind = args.wind if args.wind is not None else (0.0, 0.0, 0.0)
+    explicit = {k: getattr(args, k) for k in ("payload_kg", "drag_area_m2", "gust_std", "gust_tau",
+                                                "wind_estimate_error") if getattr(args, k) is not None}
+    if args.field_seed is None and args.field_file is None and not explicit:
+        return None, wind
+    from vlc.field import FieldConditions, sample_conditions
+    from vlc.params import profile
+
+    d: dict[str, Any]
+    if args.field_file is not None:
+        try:
+            with open(args.field_file, encoding="utf-8") as fh:
+                d = json.load(fh)
+        except (OSError, ValueError) as exc:
+            raise MockError(f"--field-file {args.field_file}: {exc}") from None
+    elif args.field_seed is not None:
+        d = sample_conditions(args.field_seed, profile("field")).to_dict()
+    else:
+        rotor = profile(args.profile).rotor
+        d = {"seed": 0, "payload_kg": 0.0,
+             "drag_area_m2": rotor.fuselage_drag_ratio * rotor.rotor_solidity * rotor.rotor_disc_area_m2,
+             "wind_mean_m_s": [0.0, 0.0], "gust_std_m_s": 0.0, "gust_tau_s": 1.0,
+             "wind_estimate_error_m_s": [0.0, 0.0], "csi_error_rel": profile(args.profile).optics.csi_error_rel}
+    names = {"payload_kg": "payload_kg", "drag_area_m2": "drag_area_m2", "gust_std": "gust_std_m_s",
+             "gust_tau": "gust_tau_s"}
+    for k, v in explicit.items():
+        if k == "wind_estimate_error":
+            d["wind_estimate_error_m_s"] = [v[1], v[0]]  # N,E -> (east, north)
+        else:
+            d[names[k]] = v
+    if args.wind is not None:  # the steady wind (east, north); the vertical stays a constant fault
+        d["wind_mean_m_s"] = [args.wind[1], args.wind[0]]
+        wind = (0.0, 0.0, args.wind[2])
+    try:
+        FieldConditions.from_dict(d)
+    except (TypeError, ValueError) as exc:
+        raise MockError(f"field conditions: {exc}") from None
+    return d, wind
 
 
 async def _serve(args: argparse.Namespace) -> int:

@@ -190,6 +190,7 @@ class MessageTable:
             m.MAVLINK_MSG_ID_MISSION_CLEAR_ALL: (True, cmd.mission),
             m.MAVLINK_MSG_ID_SET_MODE: (False, self._set_mode_message),
             m.MAVLINK_MSG_ID_SETUP_SIGNING: (True, lambda ls, msg: ap.linkset.setup_signing(msg)),
+            m.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT: (False, self._payload_power),
         }
 
     def _for_me(self, msg: Any) -> bool:
@@ -232,6 +233,22 @@ class MessageTable:
             ap.linkset.send_control(ls, answer)
         else:
             ap.send(ls, answer)
+
+    def _payload_power(self, ls: LinkState, msg: Any) -> None:
+        """NAMED_VALUE_FLOAT "LED_W": what the (simulated) LED array and its driver draw from
+        the flight battery, in W. The simulation's wire from the payload to the power module
+        (a real autopilot only logs the message; its current sensor measures the load):
+        the battery carries it for PAYLOAD_POWER_HOLD_S after each report."""
+        from sitl_mock.autopilot import PAYLOAD_POWER_MAX_W
+
+        name = msg.name if isinstance(msg.name, str) else bytes(msg.name).decode(errors="replace")
+        if name.rstrip("\x00") != "LED_W":
+            return
+        v = float(msg.value)
+        if not (math.isfinite(v) and 0.0 <= v <= PAYLOAD_POWER_MAX_W):
+            self.ap.counters["bad_payload_power"] += 1
+            return
+        self.ap.payload_power = (self.ap.sim_time_s, v)
 
     def _set_mode_message(self, ls: LinkState, msg: Any) -> None:
         if msg.target_system == self.ap.config.sysid:

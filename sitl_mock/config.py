@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
+from typing import Any
 
 from sitl_mock import transport
 from sitl_mock.modes import DEFAULT_HOME, DEFAULT_LINKS, HEALTH_NAMES, Flavor
@@ -62,6 +63,9 @@ class MockConfig:
 
     battery_capacity_wh: usable pack energy, default 74 Wh (4S 5000 mAh LiPo at 14.8 V, a
     typical pack for a 2 kg quad; at Zeng's 168.5 W hover plus 15 W avionics it lasts ~24 min).
+    field_conditions: the task's field conditions as ``vlc.field.FieldConditions.to_dict()`` (wind and
+    gusts, payload, drag area, the wind estimate's error; None: still air and the profile's
+    airframe), see :mod:`sitl_mock.air`.
     """
 
     flavor: Flavor | str = Flavor.PX4  # or the module name of another personality
@@ -81,6 +85,7 @@ class MockConfig:
     step_mode: bool = False
     lockstep: bool = False  # sim time advances only on the time master's TIMESYNC requests
     limits: VehicleLimits = field(default_factory=VehicleLimits)
+    field_conditions: Mapping[str, Any] | None = None
 
     def __post_init__(self) -> None:
         from sitl_mock.personality import personality_class
@@ -109,3 +114,16 @@ class MockConfig:
             raise MockError(f"signing key must be 32 bytes, got {len(self.signing_key)}")
         for url in self.links:
             transport.parse_url(url)  # raises LinkError (a ValueError) with the bad URL
+        if self.field_conditions is not None:
+            self.conditions()  # MockError naming the bad value
+
+    def conditions(self) -> Any:
+        """The field conditions (``vlc.field.FieldConditions``) or None."""
+        if self.field_conditions is None:
+            return None
+        from vlc.field import FieldConditions
+
+        try:
+            return FieldConditions.from_dict(dict(self.field_conditions))
+        except (TypeError, ValueError) as exc:
+            raise MockError(f"field conditions: {exc}") from None

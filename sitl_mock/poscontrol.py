@@ -110,6 +110,11 @@ class Gains:
     pos_sqrt: bool = True  # position P as sqrt_controller (ArduPilot) or linear (PX4)
     shaped: bool = True  # a command model between the target and the cascade
     limit_total_vel: bool = False  # PX4: the whole velocity setpoint is within the limits
+    # velocity integrator's anti-windup: "ardupilot" (AC_PID_2D::update_i: it may not grow
+    # along the saturated acceleration, its length <= PSC_VELXY_IMAX) or "px4"
+    # (PositionControl::_velocityControl: tracking anti-windup with gain 2 / P)
+    antiwindup: str = "ardupilot"
+    vel_xy_imax_m_s2: float = 10.0  # PSC_VELXY_IMAX 1000 cm/s^2 (AC_PosControl.h POSCONTROL_VEL_XY_IMAX)
 
 
 @dataclass

@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING, Any, ClassVar
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from sitl_mock.air import px4_wind_cov
 from sitl_mock.modes import Behaviour, Mode, px4_custom_mode
 from sitl_mock.parameters import ParamSpec, integer, real
 from sitl_mock.personality import ACCEPTED, DENIED, TEMP_REJECTED, UNSUPPORTED, Personality, Result
@@ -79,6 +80,12 @@ PARAMS: tuple[ParamSpec, ...] = (
     integer("GF_ACTION", 2, 0, 5, "geofence breach action: 0 none, 1 warning, 2 Hold, 3 Return, 4 Terminate, 5 Land"),
     real("GF_MAX_HOR_DIST", 0.0, 0.0, 10000.0, "maximum horizontal distance from home [m] (0 off)"),
     real("GF_MAX_VER_DIST", 0.0, 0.0, 10000.0, "maximum altitude above home [m] (0 off)"),
+    # EKF2 multirotor drag fusion (ekf2_params.c): the wind states, and so the `wind` topic
+    # that WIND_COV streams, exist only with it (EKF2::PublishWindEstimate, get_wind_status)
+    integer("EKF2_DRAG_CTRL", 0, 0, 1, "multirotor drag fusion: 0 off, 1 on (the wind estimate)"),
+    real("EKF2_BCOEF_X", 100.0, 1.0, 1000.0, "ballistic coefficient X [kg/m^2] (answered, unused)"),
+    real("EKF2_BCOEF_Y", 25.5, 1.0, 1000.0, "ballistic coefficient Y [kg/m^2] (answered, unused)"),
+    real("EKF2_MCOEF", 0.15, 0.0, 1.0, "propeller momentum drag coefficient [1/s] (answered, unused)"),
 )
 
 #: PX4 streams these at once on every link (Hz).
@@ -97,6 +104,7 @@ DEFAULT_RATES_HZ: dict[int, float] = {
     242: 0.5,  # HOME_POSITION
     245: 2.0,  # EXTENDED_SYS_STATE
     230: 0.5,  # ESTIMATOR_STATUS (mavlink_main.cpp configure_stream_local("ESTIMATOR_STATUS", 0.5f))
+    231: 0.5,  # WIND_COV (configure_stream_local("WIND_COV", 0.5f)); sent only while the wind is estimated
 }
 
 
@@ -112,7 +120,8 @@ class PX4(Personality):
     params = PARAMS
     params_bytewise = True
     # docs/deploy.md section 4, PX4
-    deploy_params: ClassVar[Mapping[str, float]] = {"COM_OF_LOSS_T": 0.5, "COM_OBL_RC_ACT": 5}
+    deploy_params: ClassVar[Mapping[str, float]] = {"COM_OF_LOSS_T": 0.5, "COM_OBL_RC_ACT": 5,
+                                                    "EKF2_DRAG_CTRL": 1}  # the wind estimate
     default_rates_hz = DEFAULT_RATES_HZ
     flight_sw_version = (1 << 24) | (15 << 16) | (0 << 8) | 255  # 1.15.0 official
     ready_text = "home set"
@@ -210,7 +219,8 @@ class PX4(Personality):
             flight.setpoint_target(tgt, flight.setpoint)
 
     def extra_messages(self) -> dict[int, Any]:
-        return {mavlink.MAVLINK_MSG_ID_ESTIMATOR_STATUS: self.estimator_status}
+        return {mavlink.MAVLINK_MSG_ID_ESTIMATOR_STATUS: self.estimator_status,
+                mavlink.MAVLINK_MSG_ID_WIND_COV: lambda: px4_wind_cov(self.ap)}
 
     def estimator_status(self) -> Any:
         flags = self.ap.telemetry.estimator_flags()
@@ -320,7 +330,7 @@ class PX4(Personality):
             pos_z_p=p["MPC_Z_P"], vel_z_p=p["MPC_Z_VEL_P_ACC"], vel_z_i=p["MPC_Z_VEL_I_ACC"],
             jerk_xy_m_s3=p["MPC_JERK_AUTO"], jerk_z_m_s3=p["MPC_JERK_AUTO"],
             tilt_max_rad=math.radians(p["MPC_TILTMAX_AIR"]), pos_sqrt=False,
-            shaped=self.ap.mode.name != "OFFBOARD", limit_total_vel=True)
+            shaped=self.ap.mode.name != "OFFBOARD", limit_total_vel=True, antiwindup="px4")
 
     def land_speed(self) -> float:
         return self.ap.params["MPC_LAND_SPEED"]

@@ -112,8 +112,8 @@ class Telemetry:
         bat = self.ap.vehicle.battery
         return mavlink.MAVLink_sys_status_message(
             onboard_control_sensors_present=present, onboard_control_sensors_enabled=enabled,
-            onboard_control_sensors_health=health, load=150, voltage_battery=int(bat.voltage_v * 1000),
-            current_battery=int(bat.current_a * 100), battery_remaining=round(bat.fraction * 100),
+            onboard_control_sensors_health=health, load=150, voltage_battery=round(bat.voltage_v * 1000),
+            current_battery=round(bat.current_a * 100), battery_remaining=round(bat.fraction * 100),
             drop_rate_comm=0, errors_comm=0, errors_count1=0, errors_count2=0, errors_count3=0,
             errors_count4=0)
 
@@ -178,7 +178,7 @@ class Telemetry:
     def vfr_hud(self) -> Any:
         v = self.ap.vehicle
         gs = math.hypot(v.vel_m_s[0], v.vel_m_s[1])
-        w = self.ap.faults.wind_ned_m_s
+        w = self.ap.air.now_ned
         air = math.hypot(v.vel_m_s[0] - w[0], v.vel_m_s[1] - w[1])
         return mavlink.MAVLink_vfr_hud_message(
             airspeed=air, groundspeed=gs, heading=int(math.degrees(v.yaw_rad) % 360.0),
@@ -205,12 +205,12 @@ class Telemetry:
 
     def battery(self) -> Any:
         bat = self.ap.vehicle.battery
-        cell_mv = int(bat.cell_voltage_v * 1000)
+        cell_mv = round(bat.cell_voltage_v * 1000)
         cells = [cell_mv] * 4 + [65535] * 6
         full_s = bat.remaining_wh / max(bat.power_w, 1.0) * 3600.0
         return mavlink.MAVLink_battery_status_message(
             id=0, battery_function=mavlink.MAV_BATTERY_FUNCTION_ALL, type=mavlink.MAV_BATTERY_TYPE_LIPO,
-            temperature=32767, voltages=cells, current_battery=int(bat.current_a * 100),
+            temperature=32767, voltages=cells, current_battery=round(bat.current_a * 100),
             current_consumed=int(bat.consumed_mah),
             energy_consumed=int((bat.capacity_wh - bat.remaining_wh) * 3600 * 100),
             battery_remaining=round(bat.fraction * 100), time_remaining=int(full_s),

@@ -1,14 +1,24 @@
 """Point-mass multirotor with a cascaded position/velocity controller and a battery.
 
 Everything here is pure (no clock, no I/O): :meth:`PointMass.step` advances the state by
-``dt_s`` seconds for one control target. Frame: LOCAL_NED, metres, origin at home on the
-ground (z = 0 is the ground, z < 0 is up).
+``dt_s`` seconds for one control target in the wind of that step. Frame: LOCAL_NED, metres,
+origin at home on the ground (z = 0 is the ground, z < 0 is up).
 
-Battery: power drawn [W] = avionics load + propulsion. In the air the propulsion is
-``vlc.power.propulsion_power_w(horizontal airspeed, rotor)`` (Zeng et al. 2019) plus the
-climb power W * v_up (weight times climb rate). Armed on the ground with rotors idling it is
-10 % of hover power. Voltage is a linear 4-cell LiPo curve, 3.5 V (empty) .. 4.2 V (full) a
-cell.
+Wind: the air pushes the airframe through its drag on the air-relative velocity
+u = v - w: a linear rotor drag k u (``VehicleLimits.drag_1_s``, an acceleration per m/s,
+independent of the mass because rotor drag scales with thrust) and the fuselage's
+quadratic drag 0.5 rho S_FP |u| u / m (S_FP = Zeng's d0 s A of the rotor in use, i.e. the
+task's drag area, m its all-up mass). The airframe's own drag in still air is taken as
+trimmed by the attitude loop (the commanded acceleration is reached in still air), so the
+wind leaves the position controller the difference, a disturbance its velocity integrator
+learns: a steady wind gives no steady error, a gust a transient one.
+
+Battery: power drawn [W] = avionics load + the payload's load (the LED array, when told) +
+propulsion. In the air the propulsion is ``vlc.power.propulsion_power_w(horizontal
+airspeed, rotor)`` (Zeng et al. 2019, the rotor with the task's all-up weight and drag area)
+plus the climb power W * v_up (weight times climb rate). Armed on the ground with rotors
+idling it is 10 % of hover power. Voltage is a linear 4-cell LiPo curve, 3.5 V (empty) ..
+4.2 V (full) a cell.
 """
 
 from __future__ import annotations
@@ -33,8 +43,7 @@ BATTERY_CELLS = 4
 CELL_EMPTY_V = 3.5
 CELL_FULL_V = 4.2
 IDLE_POWER_FRACTION = 0.10
-_INT_MAX = 3.0  # velocity integrator limit [m/s^2]
-_INT_BAND = 1.0  # velocity error [m/s] within which the integrator runs
+_INT_Z_MAX = GRAVITY_M_S2  # vertical velocity integrator limit (PX4 PositionControl: +-1 g)
 _ZERO = (0.0, 0.0, 0.0)
 
 
@@ -49,7 +58,7 @@ class VehicleLimits:
     max_accel_z_m_s2: float = 6.0
     max_yaw_rate_rad_s: float = math.radians(120.0)
     attitude_tc_s: float = 0.15  # attitude response (ATC_INPUT_TC 0.15 s; PX4 MC_*_P ~6.5 1/s)
-    drag_1_s: float = 0.3  # wind coupling: disturbance acceleration = drag * wind
+    drag_1_s: float = 0.3  # linear (rotor) drag: acceleration per m/s of air-relative velocity
 
     def __post_init__(self) -> None:
         for name in ("max_speed_xy_m_s", "max_climb_m_s", "max_descent_m_s", "max_accel_xy_m_s2",
@@ -136,6 +145,7 @@ class PointMass:
     on_ground: bool = True
     armed: bool = False
     touchdown_speed_m_s: float = 0.0
+    payload_power_w: float = 0.0  # what the payload (the LED array) draws from the battery
     cmd: CommandModel = field(default_factory=CommandModel)
     _thrust_acc: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
     _power_cache: dict[float, float] = field(default_factory=dict, repr=False)
@@ -190,13 +200,12 @@ class PointMass:
                 return
             self.on_ground = False
         # the airframe reaches the commanded acceleration through its attitude loop (first
-        # order, time constant attitude_tc_s); wind pushes through drag on the air-relative
-        # velocity, of which the controller's drag feed-forward cancels the vehicle's own
-        # part, leaving a disturbance drag * wind for the velocity integrator
+        # order, time constant attitude_tc_s); the wind adds its drag disturbance
         k = min(1.0, dt_s / lim.attitude_tc_s)
         for i in range(3):
             self._thrust_acc[i] += k * (a_cmd[i] - self._thrust_acc[i])
-        acc = [self._thrust_acc[i] + lim.drag_1_s * wind_ned_m_s[i] for i in range(3)]
+        dist = self.wind_disturbance(wind_ned_m_s)
+        acc = [self._thrust_acc[i] + dist[i] for i in range(3)]
         for i in range(3):
             self.vel_m_s[i] += acc[i] * dt_s
         # the airframe's own speed limits (not the autopilot's parameters)
@@ -211,6 +220,23 @@ class PointMass:
         self._yaw(dt_s, target)
         self._ground_contact()
         self._drain(dt_s, wind_ned_m_s)
+
+    def wind_disturbance(self, wind_ned_m_s: tuple[float, float, float]) -> list[float]:
+        """Acceleration [NED m/s^2] the wind adds (module docstring): the drag on the
+        air-relative velocity v - w minus the still-air drag on v that the trim absorbs."""
+        k = self.limits.drag_1_s
+        w = wind_ned_m_s
+        out = [k * w[0], k * w[1], k * w[2]]
+        if w[0] or w[1]:
+            r = self.rotor
+            q = (0.5 * r.air_density_kg_m3 * r.fuselage_drag_ratio * r.rotor_solidity * r.rotor_disc_area_m2
+                 * GRAVITY_M_S2 / r.aircraft_weight_n)  # 0.5 rho S_FP / m [1/m]
+            vx, vy = self.vel_m_s[0], self.vel_m_s[1]
+            ux, uy = vx - w[0], vy - w[1]
+            su, sv = math.hypot(ux, uy), math.hypot(vx, vy)
+            out[0] -= q * (su * ux - sv * vx)
+            out[1] -= q * (su * uy - sv * vy)
+        return out
 
     def _control(self, dt: float, target: Target) -> list[float]:
         """Commanded acceleration [NED m/s^2] for ``target`` (see :mod:`sitl_mock.poscontrol`)."""
@@ -270,6 +296,7 @@ class PointMass:
         cz = ad[2] + g.vel_z_p * ezv + vi[2]
         # limits of the vehicle: lean angle (horizontal), thrust (vertical)
         a_tilt = min(GRAVITY_M_S2 * math.tan(g.tilt_max_rad), lim.max_accel_xy_m_s2)
+        ux, uy = cx, cy  # before the limit (the anti-windup looks at the difference)
         h = math.hypot(cx, cy)
         sat_xy = h > a_tilt
         if sat_xy:
@@ -278,16 +305,37 @@ class PointMass:
         sat_z = abs(cz) > az_max
         cz = max(-az_max, min(az_max, cz))
         if not self.on_ground:
-            # anti-windup: the integrator holds while the output saturates, and (a stand-in
-            # for the autopilots' integrator limits) while far from the reference
-            if not sat_xy:
-                if abs(exv) < _INT_BAND:
-                    vi[0] = max(-_INT_MAX, min(_INT_MAX, vi[0] + g.vel_xy_i * exv * dt))
-                if abs(eyv) < _INT_BAND:
-                    vi[1] = max(-_INT_MAX, min(_INT_MAX, vi[1] + g.vel_xy_i * eyv * dt))
-            if not sat_z and abs(ezv) < _INT_BAND:
-                vi[2] = max(-_INT_MAX, min(_INT_MAX, vi[2] + g.vel_z_i * ezv * dt))
+            self._integrate(dt, g, exv, eyv, ezv, (ux - cx, uy - cy), sat_xy, sat_z, cx, cy, cz)
         return [cx, cy, cz]
+
+    def _integrate(self, dt: float, g: Gains, exv: float, eyv: float, ezv: float, excess: tuple[float, float],
+                   sat_xy: bool, sat_z: bool, cx: float, cy: float, cz: float) -> None:
+        """The velocity integrator with each autopilot's anti-windup (``Gains.antiwindup``)."""
+        vi = self.cmd.vel_int
+        if g.antiwindup == "px4":
+            # PositionControl::_velocityControl: tracking anti-windup, "during saturation the
+            # integrator is used to unsaturate the output" (Rundqwist 1990), gain 2 / P
+            arw = 2.0 / g.vel_xy_p if g.vel_xy_p > 0 else 0.0
+            vi[0] += g.vel_xy_i * (exv - arw * excess[0]) * dt
+            vi[1] += g.vel_xy_i * (eyv - arw * excess[1]) * dt
+        else:
+            # AC_PID_2D::update_i: the integrator may not grow in length while its change
+            # points along the limit (the saturated acceleration); its length <= IMAX
+            dx, dy = g.vel_xy_i * exv * dt, g.vel_xy_i * eyv * dt
+            old = math.hypot(vi[0], vi[1])
+            vi[0] += dx
+            vi[1] += dy
+            new = math.hypot(vi[0], vi[1])
+            cap = old if (sat_xy and dx * cx + dy * cy > 0.0 and new > old) else g.vel_xy_imax_m_s2
+            if new > cap > 0.0:
+                vi[0] *= cap / new
+                vi[1] *= cap / new
+            elif new > cap:
+                vi[0] = vi[1] = 0.0
+        # vertical: no integration into a saturated thrust (PX4 "Apply Anti-Windup in vertical
+        # direction"), the integrator within +-1 g
+        if not (sat_z and ezv * cz > 0.0):
+            vi[2] = max(-_INT_Z_MAX, min(_INT_Z_MAX, vi[2] + g.vel_z_i * ezv * dt))
 
     def _reset_control(self) -> None:
         self.cmd.active = False
@@ -316,7 +364,7 @@ class PointMass:
             self.pos_m[2] = 0.0
 
     def _drain(self, dt_s: float, wind_ned_m_s: tuple[float, float, float]) -> None:
-        power = self.rotor.avionics_power_w
+        power = self.rotor.avionics_power_w + self.payload_power_w
         if self.armed and not self.on_ground:
             air_xy = math.hypot(self.vel_m_s[0] - wind_ned_m_s[0], self.vel_m_s[1] - wind_ned_m_s[1])
             power += self.propulsion_w(air_xy)

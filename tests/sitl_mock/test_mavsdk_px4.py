@@ -71,10 +71,13 @@ async def test_mavsdk_flies_px4_mock(udp_port: int) -> None:
             await offboard.set_position_ned(target)
             await offboard.start()
             assert mock.mode.name == "OFFBOARD"
+            # settled at the point (PX4's position loop overshoots a raw step: no command model
+            # in OFFBOARD, PositionControl's integrator), so that the hold after stop() is there
             pv = await first(
                 telemetry.subscribe_position_velocity_ned(),
                 lambda pv: math.dist((pv.position.north_m, pv.position.east_m, pv.position.down_m),
-                                     (10.0, 5.0, -6.0)) < 0.3, 30.0)
+                                     (10.0, 5.0, -6.0)) < 0.3
+                and math.hypot(pv.velocity.north_m_s, pv.velocity.east_m_s) < 0.2, 30.0)
             assert abs(pv.position.north_m - 10.0) < 0.3  # reached the commanded NED point
             await offboard.stop()
 

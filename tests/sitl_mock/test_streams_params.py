@@ -142,9 +142,10 @@ def test_deploy_params_preset_what_docs_deploy_md_sets() -> None:
     cfg, _ = _build(build_parser().parse_args(["--flavor", "ardupilot", "--deploy-params",
                                                "--param", "WPNAV_ACCEL=400"]))
     assert cfg.params == {"GUID_TIMEOUT": 0.1, "PSC_JERK_XY": 10.0, "WPNAV_ACCEL": 400.0,
-                          "WPNAV_ACCEL_Z": 250.0, "PSC_ANGLE_MAX": 25.0, "MAV_GCS_SYSID": 1, "FS_GCS_ENABLE": 5}
+                          "WPNAV_ACCEL_Z": 250.0, "PSC_ANGLE_MAX": 25.0, "MAV_GCS_SYSID": 1, "FS_GCS_ENABLE": 5,
+                          "EK3_DRAG_BCOEF_X": 135.0, "EK3_DRAG_BCOEF_Y": 135.0, "EK3_DRAG_MCOEF": 0.3}
     cfg, _ = _build(build_parser().parse_args(["--flavor", "px4", "--deploy-params"]))
-    assert cfg.params == {"COM_OF_LOSS_T": 0.5, "COM_OBL_RC_ACT": 5}
+    assert cfg.params == {"COM_OF_LOSS_T": 0.5, "COM_OBL_RC_ACT": 5, "EKF2_DRAG_CTRL": 1}
     cfg, _ = _build(build_parser().parse_args(["--flavor", "px4"]))
     assert cfg.params == {}
 

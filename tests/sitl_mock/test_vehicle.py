@@ -108,7 +108,11 @@ async def test_wind_is_rejected_in_position_hold() -> None:
 async def test_local_ned_origin_is_home() -> None:
     mock, c = await make_mock("px4", home=(47.0, 8.0, 500.0))
     px4_into_offboard(mock, c, (100.0, 0.0, -5.0))
-    for _ in range(600):
+    # PX4 OFFBOARD flies a raw position step straight through PositionControl; its velocity
+    # integrator (tracking anti-windup) winds during the braking and the loop's slow mode
+    # (s^3 + 1.8 s^2 + 2.11 s + 0.38 with MPC_XY_P 0.95, MPC_XY_VEL_P/I 1.8/0.4: a real root
+    # near -0.2 1/s) takes the last metre away: 60 s of flight to settle within 5 cm
+    for _ in range(1200):
         c.setpoint_pos(100.0, 0.0, -5.0)
         mock.step(0.05)
     lp, gp = c.last("LOCAL_POSITION_NED"), c.last("GLOBAL_POSITION_INT")
