@@ -53,6 +53,16 @@ class BatteryLimits:
     min_coverage: float = 0.5  # a window needs samples over at least this fraction of it
 
 
+def limits_for(params: Any) -> BatteryLimits:
+    """The limits for the airframe of ``params``: at most ten times its hover power plus the
+    avionics (a multirotor at thrust/weight 2 draws about 2.8 times its hover power, so a
+    payload or a strong wind stays far inside; 10 kW of telemetry from a 2 kg vehicle is not)."""
+    from vlc.power import propulsion_power_w
+
+    hover = float(propulsion_power_w(0.0, params.rotor)) + params.rotor.avionics_power_w
+    return BatteryLimits(max_power_w=10.0 * hover)
+
+
 @dataclass(frozen=True)
 class PowerReading:
     """Mean power over a window: ``power_w`` None when not measurable (``reason``)."""
@@ -139,14 +149,13 @@ class BatteryMeter:
     # --- windows ---------------------------------------------------------------------
     def mean_power(self, t0_s: float, t1_s: float) -> PowerReading:
         """Mean power [W] over [t0_s, t1_s] (mission s) from BATTERY_STATUS, else SYS_STATUS."""
-        best = PowerReading(None, 0, "", 0.0, "no_samples")
-        for source in ("BATTERY_STATUS", "SYS_STATUS"):
-            r = self._window(source, t0_s, t1_s)
-            if r.power_w is not None:
-                return r
-            if r.samples > best.samples or (r.coverage > best.coverage):
-                best = r
-        return best
+        first = self._window("BATTERY_STATUS", t0_s, t1_s)
+        if first.power_w is not None:
+            return first
+        second = self._window("SYS_STATUS", t0_s, t1_s)
+        if second.power_w is not None or first.reason == "no_samples":
+            return second if second.power_w is not None or second.reason != "no_samples" else first
+        return first
 
     def _window(self, source: str, t0: float, t1: float) -> PowerReading:
         span = t1 - t0

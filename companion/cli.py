@@ -32,6 +32,7 @@ SUBCOMMANDS: tuple[tuple[str, str, str], ...] = (
     ("demo", "companion.demo", "fly a whole mission against the bundled mock autopilot"),
     ("fly", "companion.fly", "run the companion against a real autopilot"),
     ("analyze", "companion.analyze", "re-read a flight's logs, regenerate summary and plots"),
+    ("adapt", "companion.adapt", "adapt a policy from flown sorties (their transitions.jsonl)"),
     ("sitl", "sitl_mock.cli", "run the mock MAVLink autopilot (PX4 or ArduCopter flavour)"),
     ("train", "vlc.alloc.train", "train a SAC or Meta-SAC allocator"),
     ("convert-policy", "vlc.alloc.convert", "write the torch-free .npz twin of policy files"),

@@ -42,7 +42,7 @@ class LinkConfig:
     command_retries: int = 3
     telemetry_rate_hz: float = 20.0  # LOCAL_POSITION_NED rate requested
     status_rate_hz: float = 2.0  # SYS_STATUS / BATTERY_STATUS / EXTENDED_SYS_STATE rate
-    battery_rate_hz: float = 5.0  # BATTERY_STATUS rate: the measured power of each slot (companion/battery.py)
+    battery_rate_hz: float = 10.0  # BATTERY_STATUS rate: the measured power of each slot (companion/battery.py)
     signing_key_file: str = ""  # MAVLink 2 signing key: 64 hex chars, 32 raw bytes or a passphrase
     signing_link_id: int = 0
     forward_url: str = ""  # optional ground-station forward (e.g. udpout://192.168.1.10:14550)
@@ -99,8 +99,8 @@ class MissionConfig:
         s = "mission"
         if self.stop_action not in ("land", "handover"):
             raise _err(s, "stop_action", "must be 'land' or 'handover'", self.stop_action)
-        if self.profile not in ("physical", "paper"):
-            raise _err(s, "profile", "must be 'physical' or 'paper'", self.profile)
+        if self.profile not in ("physical", "paper", "field"):
+            raise _err(s, "profile", "must be 'physical', 'paper' or 'field'", self.profile)
         for k in ("n_leds", "n_users"):
             if getattr(self, k) < 0:
                 raise _err(s, k, "must be >= 0 (0 = profile default)", getattr(self, k))

@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
+import json
 import logging
 import os
 import re
@@ -38,7 +39,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--speedup", type=positive_float, default=DEFAULT_SPEEDUP, metavar="X",
                    help=f"sim time runs X times wall time (default {DEFAULT_SPEEDUP:g})")
     p.add_argument("--policy", type=policy_spec, default="meta-sac", help="FILE | meta-sac | sac | greedy | random")
-    p.add_argument("--profile", choices=("physical", "paper"), default="physical")
+    p.add_argument("--profile", choices=("physical", "paper", "field"), default="physical")
     p.add_argument("--seed", type=int, default=0, help="seed of the simulated users")
     p.add_argument("--lockstep", action="store_true",
                    help="deterministic: mission time in lock-step with the mock (same --seed, same "
@@ -50,6 +51,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="extra argument for the mock (repeatable), e.g. --mock-arg=--fault-link-drop=20:5")
     p.add_argument("--no-plots", action="store_true")
     p.add_argument("--quiet", action="store_true", help="no per-slot progress lines")
+    p.add_argument("--field-seed", type=int, default=None, metavar="S",
+                   help="fly in the field conditions of field-profile task S (wind, gusts, payload, drag, "
+                        "CSI error); with --profile field the task's own (--seed) are flown by default")
+    p.add_argument("--sorties", type=count(1), default=1, metavar="N",
+                   help="fly N sorties of the same task and conditions, adapting the policy from each "
+                        "before the next (lock-step; OUT/sortie-1 ...; needs torch to adapt)")
+    p.add_argument("--adapt-steps", type=count(1), default=5, metavar="K",
+                   help="adaptation updates between sorties (default 5)")
 
 
 class MockProcess:
@@ -161,7 +170,8 @@ async def run_demo(args: argparse.Namespace) -> tuple[int, dict[str, Any]]:
         raise cfgmod.ConfigError(f"--speedup must be > 0, got {args.speedup!r}")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    for old in ("flight.tlog", "slots.jsonl", "events.jsonl", "slots.parquet", "summary.json"):
+    for old in ("flight.tlog", "slots.jsonl", "events.jsonl", "slots.parquet", "summary.json", "transitions.jsonl",
+                "field.json"):
         (out / old).unlink(missing_ok=True)
     overrides: dict[str, dict[str, Any]] = {
         "mission": {"profile": args.profile, "n_leds": args.leds, "n_users": args.users,
@@ -173,13 +183,18 @@ async def run_demo(args: argparse.Namespace) -> tuple[int, dict[str, Any]]:
     allocator, _ = load_policy(cfg.mission.policy, params)
     planner = build_planner(params, cfg.mission.planner_horizon_slots, cfg.mission.tracking_margin,
                             accel_margin=cfg.safety.accel_margin)
-    users = SimulatedUsers(params, seed=cfg.mission.seed)
+    users = SimulatedUsers(params, seed=cfg.mission.seed, csi_draw=getattr(args, "csi_draw", 0),
+                           conditions=field_conditions(getattr(args, "field_seed", None)))
     lockstep = bool(getattr(args, "lockstep", False))
     speedup = 1.0 if lockstep else args.speedup
+    field_args: list[str] = []
+    if users.conditions is not None:  # the mock flies the same conditions, from the file
+        (out / "field.json").write_text(json.dumps(users.conditions.to_dict(), indent=1) + "\n")
+        field_args = ["--field-file", str(out / "field.json")]
     # the mock starts with the autopilot parameters docs/deploy.md sets (the companion checks them)
     mock = MockProcess(mock_argv(args.flavor, speedup, args.link,
-                                 ["--deploy-params", *(["--lockstep"] if lockstep else []), *args.mock_arg],
-                                 args.profile),
+                                 ["--deploy-params", *(["--lockstep"] if lockstep else []), *field_args,
+                                  *args.mock_arg], args.profile),
                        out / "mock.log")
     progress = Progress(params.flight.n_slots)
     if not args.quiet:
@@ -213,9 +228,23 @@ async def run_demo(args: argparse.Namespace) -> tuple[int, dict[str, Any]]:
     return code, summary
 
 
+def field_conditions(field_seed: int | None) -> Any:
+    """``--field-seed S``: the conditions of field-profile task S (else None: the task's own)."""
+    if field_seed is None:
+        return None
+    from vlc.field import sample_conditions
+    from vlc.params import profile
+
+    return sample_conditions(field_seed, profile("field"))
+
+
 def run(args: argparse.Namespace) -> int:
     from companion.errors import ConfigError
 
+    if getattr(args, "sorties", 1) > 1:
+        from companion.sorties import run_sorties
+
+        return run_sorties(args)
     try:
         if args.lockstep:  # mission time follows the mock's steps (companion.lockstep)
             from companion import lockstep
@@ -239,7 +268,7 @@ def run(args: argparse.Namespace) -> int:
               f"home error {fmt('home_error_m', '.2f')} m  "
               f"feasible {fmt('feasible_slot_fraction', '.0%')}  "
               f"mean sum rate {fmt('mean_sum_rate_bit_s_hz', '.2f')} bit/s/Hz  "
-              f"mean power {fmt('mean_power_w', '.1f')} W  "
+              f"mean power {fmt('mean_power_w', '.1f')} W (measured {fmt('mean_p_battery_w', '.1f')} W)  "
               f"EE {fmt('energy_efficiency_bit_j_hz', '.4f')} bit/J/Hz  "
               f"failsafes {fs or 'none'}  wall {fmt('wall_time_s', '.1f')} s  -> {args.out}")
         if s.get("abort_reason"):

@@ -28,7 +28,7 @@ import numpy as np
 
 from companion import landing
 from companion.autopilot import Autopilot, SetpointLimits
-from companion.battery import BatteryMeter
+from companion.battery import BatteryMeter, limits_for
 from companion.clock import Clock
 from companion.config import CompanionConfig
 from companion.errors import CompanionError
@@ -99,7 +99,7 @@ class Companion:
                                   target_component=cfg.link.target_component, clock=self.clock.now)
         self.health = AutopilotHealth(self.state)
         # what the battery really delivers and the autopilot's wind estimate (own listeners)
-        self.battery = BatteryMeter(self.clock.now, self.state.is_from_autopilot)
+        self.battery = BatteryMeter(self.clock.now, self.state.is_from_autopilot, limits=limits_for(params))
         self.wind = WindEstimate(self.clock.now, self.state.is_from_autopilot)
         self.transitions: TransitionJournal | None = None
         self.slots = SlotLoop(self)

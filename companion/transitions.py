@@ -59,6 +59,13 @@ def policy_info(allocator: Any, params: Any) -> dict[str, Any]:
             info["sha256"] = hashlib.sha256(Path(path).read_bytes()).hexdigest()
         except OSError as exc:
             log.warning("policy file %s not readable for its checksum: %s", path, exc)
+        if str(path).endswith(".npz"):  # the .pt it was made from (vlc/alloc/npz.py)
+            from vlc.alloc.npz import NumpyError, read_npz
+
+            try:
+                info["source_sha256"] = read_npz(Path(path))[0].get("source_sha256")
+            except (NumpyError, OSError, ValueError):
+                info["source_sha256"] = None
     return info
 
 

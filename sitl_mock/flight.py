@@ -63,8 +63,7 @@ class Flight:
     def restart_controller(self) -> None:
         """The command model starts again from the vehicle's state (a mode's or sub-mode's
         ``init_NE_controller`` / ``init_U_controller``)."""
-        v = self.ap.vehicle
-        v.cmd.reset(v.pos_m, v.vel_m_s, v.acc_m_s2)
+        self.ap.vehicle.restart_control(self.ap.personality.gains())
 
     def on_armed(self) -> None:
         ap = self.ap

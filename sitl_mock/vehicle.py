@@ -337,6 +337,22 @@ class PointMass:
         if not (sat_z and ezv * cz > 0.0):
             vi[2] = max(-_INT_Z_MAX, min(_INT_Z_MAX, vi[2] + g.vel_z_i * ezv * dt))
 
+    def restart_control(self, gains: Gains) -> None:
+        """A mode's (or GUIDED sub-mode's) controller init: the command model starts from the
+        vehicle's state; the velocity integrator, which holds the wind, is kept in the air:
+        ArduPilot sets it from the current lean angles (``AC_PosControl::init_NE_controller``:
+        I = accel_target - accel_desired), PX4's PositionControl keeps its own across flight
+        tasks (``resetIntegral`` only on the ground). On the ground it starts at zero."""
+        held = list(self.cmd.vel_int)
+        self.cmd.reset(self.pos_m, self.vel_m_s, self.acc_m_s2)
+        if self.on_ground:
+            return
+        if gains.antiwindup == "px4":
+            self.cmd.vel_int = held
+        else:
+            self.cmd.vel_int = [self._thrust_acc[0] - self.acc_m_s2[0], self._thrust_acc[1] - self.acc_m_s2[1],
+                                held[2]]
+
     def _reset_control(self) -> None:
         self.cmd.active = False
         self._thrust_acc = [0.0, 0.0, 0.0]
