@@ -232,6 +232,8 @@ def analyze(path: str | Path, out: str | Path | None = None, plots: bool = True)
             fs[e["event"]] = fs.get(e["event"], 0) + 1
     if events:
         summary["failsafes"] = fs
+    if not p.is_file() and (d / "transitions.jsonl").exists():
+        summary["transitions"] = transitions_summary(d / "transitions.jsonl")
     summary["analyzed_from"] = str(d)
     o = Path(out) if out else d
     o.mkdir(parents=True, exist_ok=True)
@@ -244,6 +246,20 @@ def analyze(path: str | Path, out: str | Path | None = None, plots: bool = True)
     return summary
 
 
+def transitions_summary(path: Path) -> dict[str, Any]:
+    """What the transition journal holds (companion/transitions.py): slots, those the policy
+    itself decided, slots with measured power, corrupt lines; or why it cannot be read."""
+    from companion.transitions import TransitionError, read_transitions
+
+    try:
+        head, slots, bad = read_transitions(path)
+    except TransitionError as exc:
+        return {"error": str(exc)}
+    return {"slots": len(slots), "corrupt_lines": bad, "policy": (head.get("policy") or {}).get("name"),
+            "decided_by_policy": sum(1 for x in slots if x.get("action_raw") is not None),
+            "measured_power": sum(1 for x in slots if x.get("p_battery_w") is not None)}
+
+
 # console lines of ``uav-vlc analyze``: key, label, format, unit
 REPORT: tuple[tuple[str, str, str, str], ...] = (
     ("slots", "slots flown", "d", ""),
@@ -252,6 +268,7 @@ REPORT: tuple[tuple[str, str, str, str], ...] = (
     ("feasible_slot_fraction", "feasible slots", ".1%", ""),
     ("mean_sum_rate_bit_s_hz", "mean sum rate", ".3f", "bit/s/Hz"),
     ("mean_power_w", "mean power", ".1f", "W"),
+    ("mean_p_battery_w", "measured power", ".1f", "W"),
     ("energy_efficiency_bit_j_hz", "energy efficiency", ".4f", "bit/J/Hz"),
     ("max_speed_m_s", "max speed", ".2f", "m/s"),
     ("max_accel_m_s2", "max acceleration", ".2f", "m/s^2"),

@@ -28,17 +28,21 @@ if TYPE_CHECKING:
 
 Vec3 = tuple[float, float, float]
 _ZERO: Vec3 = (0.0, 0.0, 0.0)
+_GRID = 64  # wind evaluations per vectorised call (1.28 s of sim at the 20 ms physics step)
 
 
 class Air:
     """Wind and its estimate for one mock vehicle. ``conditions``: a
     :class:`vlc.field.FieldConditions` or None (still air plus the constant fault wind)."""
 
-    def __init__(self, conditions: Any, faults: Callable[[], Faults]) -> None:
+    def __init__(self, conditions: Any, faults: Callable[[], Faults], dt_s: float = 0.02) -> None:
         self.conditions = conditions
         self._faults = faults
+        self._dt = dt_s
         self._t: float | None = None
         self._now: Vec3 = _ZERO
+        self._grid_t0 = math.inf
+        self._grid: list[tuple[float, float]] = []
 
     def wind_ned(self, t_s: float) -> Vec3:
         """The true wind at sim time ``t_s`` [NED m/s] (cached for the tick)."""
@@ -48,9 +52,22 @@ class Air:
             if self.conditions is None:
                 self._now = (float(const[0]), float(const[1]), float(const[2]))
             else:
-                east, north = self.conditions.wind_at(t_s)
-                self._now = (float(north) + const[0], float(east) + const[1], float(const[2]))
+                east, north = self._conditions_wind(t_s)
+                self._now = (north + const[0], east + const[1], float(const[2]))
         return self._now
+
+    def _conditions_wind(self, t_s: float) -> tuple[float, float]:
+        """``conditions.wind_at`` evaluated for the next _GRID ticks in one vectorised call
+        (a call per tick would cost more than the rest of the physics); a tick time off the
+        grid by more than 1 us starts a new grid there."""
+        k = round((t_s - self._grid_t0) / self._dt) if self._grid else -1
+        if not (0 <= k < len(self._grid) and abs(t_s - (self._grid_t0 + k * self._dt)) < 1e-6):
+            import numpy as np
+
+            self._grid_t0, k = t_s, 0
+            ts = t_s + self._dt * np.arange(_GRID)
+            self._grid = [(float(e), float(n)) for e, n in np.asarray(self.conditions.wind_at(ts))]
+        return self._grid[k]
 
     @property
     def now_ned(self) -> Vec3:

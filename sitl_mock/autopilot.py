@@ -85,7 +85,7 @@ class MockAutopilot:
         self.conditions = self.config.conditions()  # vlc.field.FieldConditions or None
         if self.conditions is not None:
             rotor = self.conditions.rotor(rotor)  # the task's all-up weight and drag area
-        self.air = Air(self.conditions, lambda: self.faults)
+        self.air = Air(self.conditions, lambda: self.faults, self.config.physics_dt_s)
         self.payload_power: tuple[float, float] | None = None  # (sim time, W) of the last report
         cap = self.config.battery_capacity_wh
         self.vehicle = PointMass(

@@ -159,9 +159,9 @@ def test_analyze_without_parquet_or_summary_reports_mission_state(capsys, tmp_pa
 def test_report_rounds_its_figures():
     s = {"slots": 60, "mission_complete": True, "home_error_m": 0.123456789,
          "feasible_slot_fraction": 0.216666666, "mean_sum_rate_bit_s_hz": 2.718281828,
-         "mean_power_w": 182.65668302562864, "energy_efficiency_bit_j_hz": 0.0148813,
+         "mean_power_w": 182.65668302562864, "mean_p_battery_w": 190.0449, "energy_efficiency_bit_j_hz": 0.0148813,
          "max_speed_m_s": 3.9264212716189175, "max_accel_m_s2": float("nan")}
     assert report_lines(s) == [
         "slots flown        60", "mission complete   yes", "home error         0.12 m",
         "feasible slots     21.7%", "mean sum rate      2.718 bit/s/Hz", "mean power         182.7 W",
-        "energy efficiency  0.0149 bit/J/Hz", "max speed          3.93 m/s", "max acceleration   unknown"]
+        "measured power     190.0 W", "energy efficiency  0.0149 bit/J/Hz", "max speed          3.93 m/s", "max acceleration   unknown"]

@@ -246,3 +246,23 @@ async def test_a_full_disk_under_the_transition_journal_does_not_stop_the_flight
     assert result.ok, result.summary.get("abort_reason")
     assert "No space left" in result.summary["log_failures"]["transitions.jsonl"]
     assert len(comp.slot_records) == 3
+
+
+async def test_kill_9_leaves_a_transition_journal_adapt_can_read(tmp_path) -> None:
+    import signal
+
+    from companion.records import read_journal
+
+    from .fly_process import fly_process
+
+    async with fly_process(tmp_path, "px4") as f:
+        await f.wait_slots(5)
+        os.kill(f.proc.pid, signal.SIGKILL)
+        f.proc.wait(5)
+        out = f.out
+    head, slots, bad = read_transitions(out / "transitions.jsonl")
+    journal = read_journal(out / "slots.jsonl")
+    assert head["policy"]["name"] == "greedy" and bad <= 1  # at most the line being written
+    assert len(slots) >= 5 and [s["slot"] for s in slots] == list(range(len(slots)))
+    assert abs(len(slots) - len(journal)) <= 1  # the two journals end at the same slot (+-1 in flight)
+    assert all(s["p_battery_w"] is not None for s in slots)

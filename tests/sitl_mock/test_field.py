@@ -168,7 +168,7 @@ async def test_gusts_follow_the_conditions_and_airspeed_is_relative_to_them() ->
         hold(mock, c, "px4", 0.5)
         e, n = cond.wind_at(mock.sim_time_s)
         w = mock.air.wind_ned(mock.sim_time_s)
-        assert w == pytest.approx((n, e, 0.0), abs=1e-12)
+        assert w == pytest.approx((n, e, 0.0), abs=1e-9)
     hud = c.last("VFR_HUD")
     v = mock.vehicle.vel_m_s
     we, wn = cond.wind_at(mock.sim_time_s)  # the last HUD was sent within the last 0.25 s

@@ -72,12 +72,14 @@ async def test_mavsdk_flies_px4_mock(udp_port: int) -> None:
             await offboard.start()
             assert mock.mode.name == "OFFBOARD"
             # settled at the point (PX4's position loop overshoots a raw step: no command model
-            # in OFFBOARD, PositionControl's integrator), so that the hold after stop() is there
+            # in OFFBOARD, and PositionControl's integrator, which the hold and the landing
+            # keep, winds during it and decays with the loop's slow mode), so that the hold
+            # after stop() is there and the integrator no longer pushes
             pv = await first(
                 telemetry.subscribe_position_velocity_ned(),
                 lambda pv: math.dist((pv.position.north_m, pv.position.east_m, pv.position.down_m),
-                                     (10.0, 5.0, -6.0)) < 0.3
-                and math.hypot(pv.velocity.north_m_s, pv.velocity.east_m_s) < 0.2, 30.0)
+                                     (10.0, 5.0, -6.0)) < 0.1
+                and math.hypot(pv.velocity.north_m_s, pv.velocity.east_m_s) < 0.05, 60.0)
             assert abs(pv.position.north_m - 10.0) < 0.3  # reached the commanded NED point
             await offboard.stop()
 
