@@ -274,3 +274,31 @@ def test_command_line_rejects_bad_conditions_in_one_line(tmp_path) -> None:
     r = subprocess.run([sys.executable, "-m", "sitl_mock", "--payload-kg", "-1"], capture_output=True, text=True,
                        timeout=60)
     assert r.returncode == 2 and "--payload-kg" in r.stderr
+
+
+def test_pymavlink_reads_the_field_wind_and_battery_of_the_mock_process(udp_port: int) -> None:
+    """`python -m sitl_mock --flavor ardupilot --field-seed 3 --deploy-params` and a plain
+    pymavlink client: WIND (EXTRA3) carries task 3's wind estimate in ArduPilot's frame,
+    BATTERY_STATUS the power of the ground idle + avionics."""
+    from pymavlink import mavutil
+
+    from tests.sitl_mock.test_pymavlink_ardupilot import start_mock, stop_mock, wait_for
+
+    cond = sample_conditions(3, profile("field"))
+    proc, _ = start_mock("--flavor", "ardupilot", "--mavlink", f"udpout://127.0.0.1:{udp_port}", "--speedup", "10",
+                         "--ready-after", "1", "--field-seed", "3", "--deploy-params")
+    conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{udp_port}", source_system=255, source_component=190,
+                                      dialect="ardupilotmega")
+    try:
+        assert conn.wait_heartbeat(timeout=10) is not None
+        conn.mav.request_data_stream_send(1, 1, mavlink.MAV_DATA_STREAM_EXTRA3, 2, 1)
+        w = wait_for(conn, lambda m: True, ["WIND"], 10.0)
+        e, n = cond.wind_estimate_at(0.0)
+        assert w.direction == pytest.approx(math.degrees(math.atan2(-e, -n)), abs=1e-3)
+        assert w.speed == pytest.approx(math.hypot(e, n), abs=1e-4)
+        b = wait_for(conn, lambda m: True, ["BATTERY_STATUS"], 5.0)
+        v = sum(x for x in b.voltages if x != 65535) / 1000.0
+        assert v * b.current_battery / 100.0 == pytest.approx(15.0, abs=0.2)  # disarmed: avionics only
+    finally:
+        conn.close()
+        assert stop_mock(proc) == 0
