@@ -75,7 +75,7 @@ def run_sorties(args: argparse.Namespace) -> int:
         print(f"uav-vlc demo: {n} sorties of task {args.seed} in lock-step, adapting {first.name} "
               f"({args.adapt_steps} updates) between them -> {base}/")
     rows: list[dict[str, Any]] = []
-    code = 0
+    worst = 0
     for k in range(1, n + 1):
         a = copy.copy(args)
         a.out, a.policy, a.csi_draw, a.lockstep, a.sorties = str(base / f"sortie-{k}"), policy, k - 1, True, 1
@@ -85,13 +85,18 @@ def run_sorties(args: argparse.Namespace) -> int:
             print(f"uav-vlc demo: sortie {k}: {exc}", file=sys.stderr)
             return 2 if isinstance(exc, ConfigError) else 1
         rows.append({"sortie": k, "folder": a.out, "policy": policy, "exit": code,
-                     **{key: s.get(key) for key in ("mission_complete", "feasible_slot_fraction", "mean_p_battery_w",
+                     **{key: s.get(key) for key in ("mission_complete", "home_error_m", "feasible_slot_fraction",
+                                                     "mean_p_battery_w",
                                                      "mean_p_tot_measured_w", "mean_power_w", "p_battery_slots",
                                                      "mean_sum_rate_bit_s_hz")}})
-        if code != 0:
+        worst = max(worst, code)
+        if not (s.get("mission_complete") and s.get("disarmed")):
             print(f"uav-vlc demo: sortie {k} did not complete ({s.get('abort_reason') or 'see its summary.json'}); "
                   f"no further sortie", file=sys.stderr)
             break
+        if code != 0 and not args.quiet:  # complete, but e.g. landed beyond home_tolerance_m in the wind
+            print(f"  sortie {k}: mission complete, landed {_f(s.get('home_error_m'), '.2f')} m from home "
+                  f"(exit status {code})")
         if k < n:
             q = base / f"adapted-{k}.pt"
             src = policy_file(policy, params)
@@ -104,7 +109,7 @@ def run_sorties(args: argparse.Namespace) -> int:
                 return 1
             policy = str(q.with_suffix(".npz"))
     report(rows, base, quiet=args.quiet)
-    return code
+    return worst
 
 
 def report(rows: list[dict[str, Any]], base: Path, quiet: bool = False) -> None:
@@ -119,10 +124,10 @@ def report(rows: list[dict[str, Any]], base: Path, quiet: bool = False) -> None:
         return
     print(f"{'sortie':>6}  {'policy':<34} {'feasible':>8}  {'measured (battery)':>22}  {'measured - avionics':>22}"
           f"  {'model P_tot':>11}")
-    for r in rows:
+    for i, r in enumerate(rows):
         pol = Path(r["policy"]).name
-        bat = _f(r.get("mean_p_battery_w"), ".1f") + " W" + _pct(r.get("mean_p_battery_w"), b0)
-        tot = _f(r.get("mean_p_tot_measured_w"), ".1f") + " W" + _pct(r.get("mean_p_tot_measured_w"), t0)
+        bat = _f(r.get("mean_p_battery_w"), ".1f") + " W" + (_pct(r.get("mean_p_battery_w"), b0) if i else "")
+        tot = _f(r.get("mean_p_tot_measured_w"), ".1f") + " W" + (_pct(r.get("mean_p_tot_measured_w"), t0) if i else "")
         print(f"{r['sortie']:>6}  {pol[:34]:<34} {_f(r.get('feasible_slot_fraction'), '.1%'):>8}  {bat:>22}  "
               f"{tot:>22}  {_f(r.get('mean_power_w'), '.1f') + ' W':>11}")
     print(f"-> {base}/sorties.json")

@@ -138,3 +138,23 @@ async def test_a_flown_sortie_is_what_adapt_reads(tmp_path, capsys, stand_in) ->
     assert main(["adapt", str(out), "--policy", str(P_PT), "--out", str(tmp_path / "q.pt")]) == 0
     (_, sorties, _), = stand_in.calls
     assert len(sorties[0]) == 4 and sorties[0][0]["next_policy_input"] == slots[1]["policy_input"]
+
+
+def test_demo_two_sorties_fly_the_same_conditions_with_the_adapted_policy(tmp_path, capsys, stand_in) -> None:
+    out = tmp_path / "two"
+    code = main(["demo", "--sorties", "2", "--field-seed", "3", "--slots", "4", "--policy", "meta-sac",
+                 "--no-plots", "--quiet", "--out", str(out)])
+    assert code == 0, capsys.readouterr()
+    h1, s1, _ = read_transitions(out / "sortie-1" / "transitions.jsonl")
+    h2, s2, _ = read_transitions(out / "sortie-2" / "transitions.jsonl")
+    assert h1["field_conditions"] == h2["field_conditions"] and h1["field_conditions"]["seed"] == 3
+    assert (h1["task_seed"], h1["csi_draw"], h2["csi_draw"]) == (0, 0, 1)
+    assert h1["policy"]["path"] == str(P_NPZ) and h2["policy"]["path"] == str(out / "adapted-1.npz")
+    (path, sorties, kw), = stand_in.calls  # adapted once, from sortie 1, starting from P's .pt
+    assert path == str(P_PT) and len(sorties) == 1 and len(sorties[0]) == 4 and kw["steps"] == 5
+    assert (out / "sortie-1" / "field.json").read_text() == (out / "sortie-2" / "field.json").read_text()
+    rows = json.loads((out / "sorties.json").read_text())
+    assert [r["sortie"] for r in rows] == [1, 2] and rows[1]["p_battery_change"] is not None
+    assert all(r["p_battery_slots"] == 4 for r in rows)
+    # fresh CSI draws, the same users: the estimates differ, the true gains' users do not
+    assert s1[0]["policy_input"] != s2[0]["policy_input"]
