@@ -107,7 +107,10 @@ class BatteryMeter:
             return
         try:
             vi = self._read(m, t)
-        except (AttributeError, TypeError, ValueError, OverflowError) as exc:
+        except ValueError as exc:
+            self.rejections.reject("out_of_bounds", f"{t}: {exc}"[:160])
+            return
+        except (AttributeError, TypeError, OverflowError) as exc:
             self.rejections.reject("invalid", f"{t}: {type(exc).__name__}: {exc}"[:160])
             return
         if vi is None:
@@ -129,7 +132,11 @@ class BatteryMeter:
         self.accepted += 1
 
     def _read(self, m: Any, t: str) -> tuple[float, float] | None:
-        """(voltage V, current A), or None when the message measures neither."""
+        """(voltage V, current A), or None when the message measures neither; a frame with
+        an impossible ``battery_remaining`` (int8, -1 = unknown) is refused as a whole."""
+        rem = int(m.battery_remaining)
+        if rem > 100 or rem < -1:
+            raise ValueError(f"battery_remaining {rem}")
         if t == "BATTERY_STATUS":
             if int(m.id) != self.battery_id:
                 return None

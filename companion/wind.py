@@ -16,7 +16,8 @@
 :class:`WindEstimate` keeps the newest valid estimate as (east, north) m/s, the form of
 ``vlc.alloc.types.Observation.wind_estimate_m_s``. A value that is not finite, faster than
 ``max_speed_m_s``, an inconsistent WIND (|speed_z| > speed) or a direction outside
-[-360, 360] deg is refused and counted by reason; nothing raises.
+[-360, 360] deg is refused and counted by reason (a WIND_COV NaN, the message's "unknown",
+as ``unknown``); nothing raises.
 """
 
 from __future__ import annotations
@@ -48,7 +49,7 @@ class WindEstimate:
         self._clock = clock
         self._source_ok = source_ok
         self.max_speed_m_s = max_speed_m_s
-        self.rejections = Rejections("wind estimate", log)
+        self.rejections = Rejections("wind estimate", log, quiet=("unknown",))
         self.east_north_m_s: tuple[float, float] | None = None
         self.t_s: float | None = None
         self.source = ""
@@ -71,7 +72,7 @@ class WindEstimate:
             else:
                 north, east = float(m.wind_x), float(m.wind_y)
                 if math.isnan(north) or math.isnan(east):
-                    return  # PX4: NaN = unknown
+                    return self.rejections.reject("unknown", "WIND_COV NaN")  # the message's "unknown"
                 if not (math.isfinite(north) and math.isfinite(east)) or math.hypot(north, east) > self.max_speed_m_s:
                     return self.rejections.reject("out_of_bounds", f"WIND_COV {north} {east}")
                 en = (east, north)

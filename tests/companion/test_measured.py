@@ -151,7 +151,7 @@ def test_wind_messages_decode_to_east_north() -> None:
         w.on_message(make(bad))
     w.on_message(make(mavlink2.MAVLink_wind_cov_message(0, float("nan"), float("nan"), 0, 0, 0, 0, 0, 0)))
     w.on_message(frames(sysid=9)(mavlink2.MAVLink_wind_message(0.0, 20.0, 0.0)))
-    assert w.rejections.as_dict() == {"non_finite": 1, "out_of_bounds": 5}
+    assert w.rejections.as_dict() == {"non_finite": 1, "out_of_bounds": 5, "unknown": 1}
     assert w.estimate() == pytest.approx([3.0, 4.0])
     clk.t = 11.0
     assert w.estimate() is None  # older than 10 s: unknown
@@ -266,3 +266,59 @@ async def test_kill_9_leaves_a_transition_journal_adapt_can_read(tmp_path) -> No
     assert len(slots) >= 5 and [s["slot"] for s in slots] == list(range(len(slots)))
     assert abs(len(slots) - len(journal)) <= 1  # the two journals end at the same slot (+-1 in flight)
     assert all(s["p_battery_w"] is not None for s in slots)
+
+
+async def test_hostile_battery_and_wind_frames_are_refused_and_the_measurement_holds(tmp_path, monkeypatch) -> None:
+    """A hostile link (tests/companion/hostile.py's proxy) injects absurd, negative, foreign and
+    repeated battery frames and absurd wind estimates during a flight: each is refused under
+    its reason, and the measured power is that of the same flight without them."""
+    from . import test_hostile
+    from .hostile import HostileProxy, _codec
+
+    class PowerAttack(HostileProxy):
+        last_battery: bytes | None = None
+
+        def _from_mock(self, data, addr):
+            super()._from_mock(data, addr)
+            for m in mavlink2.MAVLink(None).parse_buffer(data) or []:
+                if m.get_type() == "BATTERY_STATUS" and self.injected["bat_repeat"] < self.per_class \
+                        and self.companion is not None:
+                    self._down.sendto(bytes(m.get_msgbuf()), self.companion)  # the same frame again, at once
+                    self.injected["bat_repeat"] += 1
+
+        def make(self, cls):
+            mav, r = self._plain, self.rng
+            cells = [4000] * 4 + [65535] * 6
+            if cls == "bat_absurd":
+                k = r.randrange(3)
+                v = [65534] * 10 if k == 0 else cells
+                ca = 32767 if k == 1 else 1000
+                rem = 127 if k == 2 else 50
+                return mav.battery_status_encode(0, 0, 1, 32767, v, ca, -1, -1, rem).pack(mav)
+            if cls == "bat_negative":
+                return mav.battery_status_encode(0, 0, 1, 32767, cells, -r.randint(2, 3000), -1, -1, 50).pack(mav)
+            if cls == "bat_other_system":
+                o = _codec(r.randint(2, 250), 1)
+                return o.battery_status_encode(0, 0, 1, 32767, cells, 30000, -1, -1, 50).pack(o)
+            if cls == "wind_absurd":
+                bad = r.choice([float("nan"), float("inf"), 1e30, -1e30])
+                return mav.wind_cov_encode(0, bad if r.random() < 0.5 else 1.0, bad, 0.0, 0.5, 0.0, 500.0, 0, 0).pack(mav)
+            raise ValueError(cls)
+
+    monkeypatch.setitem(test_hostile.MOCK_ARGS, "px4", ["--param", "EKF2_DRAG_CTRL=1", "--wind", "0,3"])
+    classes = ("bat_absurd", "bat_negative", "bat_other_system", "wind_absurd")
+    proxy = PowerAttack(classes, 30, rate_hz=100.0, seed=3)
+    (tmp_path / "attacked").mkdir()
+    (tmp_path / "clean").mkdir()
+    result, comp, _ = await test_hostile._fly(tmp_path / "attacked", flavor="px4", slots=6, proxy=proxy, lockstep=True)
+    clean, _, _ = await test_hostile._fly(tmp_path / "clean", flavor="px4", slots=6, lockstep=True)
+    assert result.ok and clean.ok, result.summary.get("abort_reason")
+    got = result.summary["battery_telemetry"]["rejected"]
+    nan_wind = result.summary["wind_estimate"]["rejected"]
+    assert all(proxy.injected[c] == 30 for c in classes) and proxy.injected["bat_repeat"] == 30
+    assert got == {"out_of_bounds": 30, "negative_current": 30, "repeated_frame": 30}
+    assert sum(nan_wind.values()) == 30 and set(nan_wind) <= {"unknown", "out_of_bounds"}  # each once
+    assert result.summary["rejections"]["telemetry"]["other_system"] >= 30  # VehicleState counts the foreigners
+    m, c = result.summary["mean_p_battery_w"], clean.summary["mean_p_battery_w"]
+    assert m == pytest.approx(c, rel=0.005)
+    assert all(r["wind_est_east_m_s"] == pytest.approx(3.0, abs=1e-4) for r in comp.slot_records)
