@@ -193,7 +193,8 @@ def sample_conditions(seed: int, params: SystemParams) -> FieldConditions:
     - payload uniform in [0, payload_max_kg];
     - drag area uniform in drag_area_m2 (min, max);
     - steady wind speed Rayleigh with mean wind_mean_m_s, redrawn above wind_max_m_s (the
-      airframe's operating limit), direction uniform;
+      airframe's operating limit), or uniform in [0, wind_max_m_s] (wind_distribution),
+      direction uniform;
     - gusts from :func:`dryden_gust` at the profile's home altitude (sigma, tau), the
       standard deviation scaled by gust_scale;
     - wind-estimate error normal with wind_estimate_std_m_s per axis;
@@ -209,13 +210,16 @@ def sample_conditions(seed: int, params: SystemParams) -> FieldConditions:
     g = np.random.default_rng([int(seed), _CONDITIONS_STREAM])
     payload = float(g.uniform(0.0, tp.payload_max_kg))
     drag = float(g.uniform(*tp.drag_area_m2))
-    scale = tp.wind_mean_m_s / math.sqrt(math.pi / 2.0)  # Rayleigh mean = scale sqrt(pi / 2)
-    speed = math.inf
-    for _ in range(1000):
-        speed = float(g.rayleigh(scale)) if scale > 0 else 0.0
-        if speed <= tp.wind_max_m_s:
-            break
-    speed = min(speed, tp.wind_max_m_s)
+    if tp.wind_distribution == "uniform":
+        speed = float(g.uniform(0.0, tp.wind_max_m_s))
+    else:
+        scale = tp.wind_mean_m_s / math.sqrt(math.pi / 2.0)  # Rayleigh mean = scale sqrt(pi / 2)
+        speed = math.inf
+        for _ in range(1000):
+            speed = float(g.rayleigh(scale)) if scale > 0 else 0.0
+            if speed <= tp.wind_max_m_s:
+                break
+        speed = min(speed, tp.wind_max_m_s)
     heading = float(g.uniform(0.0, 2.0 * math.pi))
     mean = (speed * math.cos(heading), speed * math.sin(heading))
     sigma, tau = dryden_gust(speed, params.flight.home_m[2])

@@ -252,8 +252,9 @@ class FieldRanges:
     """Ranges the ``field`` profile draws each task's hidden conditions from
     (vlc/field.py ``sample_conditions``; sources in docs/field.md)."""
 
-    payload_max_kg: float = 1.0  # payload uniform in [0, max] beside the airframe's W
-    drag_area_m2: tuple[float, float] = (0.015, 0.09)  # equivalent flat-plate area S_FP, uniform
+    payload_max_kg: float = 1.2  # payload uniform in [0, max] beside the airframe's W
+    drag_area_m2: tuple[float, float] = (0.015, 0.12)  # equivalent flat-plate area S_FP, uniform
+    wind_distribution: str = "uniform"  # steady wind speed: "uniform" [0, max] or "rayleigh" (mean wind_mean_m_s)
     wind_mean_m_s: float = 4.5  # mean of the Rayleigh-distributed steady wind speed
     wind_max_m_s: float = 10.0  # operating limit: faster steady winds are redrawn
     gust_scale: float = 1.0  # factor on the Dryden low-altitude gust intensity
@@ -264,6 +265,9 @@ class FieldRanges:
         _check_finite(self)
         _nonnegative(self, "payload_max_kg", "wind_mean_m_s", "wind_max_m_s", "gust_scale",
                       "wind_estimate_std_m_s")
+        if self.wind_distribution not in ("rayleigh", "uniform"):
+            raise ValueError(f"FieldRanges.wind_distribution must be 'rayleigh' or 'uniform', "
+                             f"got {self.wind_distribution!r}")
         for name in ("drag_area_m2", "csi_error_rel"):
             lo, hi = getattr(self, name)
             if not 0 < lo <= hi or (name == "csi_error_rel" and hi >= 1):

@@ -79,11 +79,20 @@ def test_residual_bounds_and_hover():
     assert (lo[0], lo[1]) == (RADIUS_MIN_M, 0.0)  # speed 0: hover is reachable
     assert hi[1] == pytest.approx(p.flight.v_max_m_s * p.flight.plan_speed_fraction)  # the planner's speed
     assert (zero[0], zero[1], zero[2]) == (c.orbit.radius_m, c.orbit.speed_m_s, c.orbit.climb_m)
-    # flying "speed -1, radius -1" comes to rest over the users (the hover the wind favours)
+    # flying "speed -1, radius -1" holds position over the users (the hover the wind favours):
+    # it follows greedy's hover point, which moves with the users' centroid (at most the
+    # users' walking speed), within the 1 m circle plus the radial loop's lag (gain 1/s: about
+    # the centroid's speed times 1 s)
+    from vlc.alloc.baselines import hover_point
+
     env = BatchedUavVlcEnv(p, 2, action_mode="orbit-residual", dtype=torch.float64, seed=1)
     env.reset()
     act = torch.zeros(2, env.act_dim, dtype=torch.float64)
     act[:, c.n_leds:c.n_leds + 2] = -1.0
     for _ in range(30):
         _o, _r, _d, info = env.step(act)
-    assert float(torch.linalg.vector_norm(info["vel_m_s"][:, :2], dim=-1).max()) < 0.3
+    walk = p.task.user_speed_max_m_s
+    assert float(torch.linalg.vector_norm(info["vel_m_s"][:, :2], dim=-1).max()) <= walk + 0.1
+    for i in range(2):
+        hp = hover_point(info["users_m"][i].numpy(), p)
+        assert np.linalg.norm(info["pos_m"][i, :2].numpy() - hp[:2]) <= RADIUS_MIN_M + walk * 1.0 + 0.5

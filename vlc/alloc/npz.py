@@ -16,6 +16,7 @@ import numpy as np
 # the metadata fields of a policy file (the .pt's dict without the weights)
 META_KEYS = ("format", "version", "algo", "action_mode", "hidden", "n_obs", "n_act", "n_leds",
              "n_users", "params", "info")
+OPTIONAL_META_KEYS = ("context",)  # a context-conditioned actor's context phi (vlc/alloc/cavia.py)
 
 
 class NumpyError(ValueError):
@@ -89,6 +90,7 @@ def write_numpy_policy(path: str | Path, meta: dict[str, Any], actor_state: dict
     old .npz is noticed (:func:`numpy_twin_is_current`)."""
     path = Path(path)
     body: dict[str, Any] = {k: meta[k] for k in META_KEYS}
+    body.update({k: meta[k] for k in OPTIONAL_META_KEYS if meta.get(k) is not None})
     if source is not None:
         body["source_sha256"] = sha256(Path(source))
     payload: dict[str, Any] = {k: np.asarray(v, dtype=np.float32) for k, v in actor_state.items()}

@@ -35,6 +35,7 @@ from typing import Any
 
 import numpy as np
 
+from vlc.alloc.npdecode import _np_decode, _np_encode
 from vlc.alloc.npz import (
     NumpyActor,
     NumpyError,
@@ -44,9 +45,7 @@ from vlc.alloc.npz import (
     write_numpy_policy,
 )
 from vlc.alloc.types import Allocation, Allocator, Observation
-from vlc.env.beam import common_beam_np, led_votes_np, margin_factor
-from vlc.env.orbit import ORBIT_DIMS, margin_factor_db, orbit_parameters
-from vlc.env.spaces import ACTION_MODES, WIND_SCALE_M_S, EnvConstants, action_dim, observation_dim
+from vlc.env.spaces import ACTION_MODES, EnvConstants, action_dim, observation_dim
 from vlc.params import SystemParams
 
 log = logging.getLogger(__name__)
@@ -96,6 +95,10 @@ class PolicyAllocator:
         self.reference_state: dict[str, Any] | None = None  # the warm-start clone (trust region)
         self.log_alpha: float | None = None
         self.hidden: tuple[int, ...] = ()
+        # a context-conditioned actor (Meta-SAC with a context inner loop, vlc/alloc/cavia.py):
+        # the context phi appended to every input (0 unadapted, else the adapted one)
+        self.context: np.ndarray | None = None
+        self.extra: dict[str, Any] = {}  # the .pt's adaptation state (reward model, inner step)
 
     @property
     def net(self) -> NumpyActor:
@@ -129,7 +132,7 @@ class PolicyAllocator:
         """
         self._check(observation)
         x = _np_encode(observation, self.c)
-        raw = self.net.act_mean(x)
+        raw = self.net.act_mean(x if self.context is None else np.concatenate([x, self.context]))
         w, mask, v, order = _np_decode(raw, np.asarray(observation.csi_hat, dtype=np.float64), self.c,
                                        self.action_mode, observation)
         return Allocation(precoder_a=w, led_mask=mask, i_dc_a=self.c.i_dc_a, velocity_wish_m_s=v,
@@ -154,6 +157,8 @@ class PolicyAllocator:
             x = encode_observation(ht, torch.as_tensor(np.asarray(observation.uav_pos_m, np.float32))[None],
                                    torch.as_tensor(np.asarray(observation.uav_vel_m_s, np.float32))[None],
                                    torch.tensor([float(observation.slots_left)]), self.c, users, wind)
+            if self.context is not None:
+                x = torch.cat([x, torch.as_tensor(self.context, dtype=x.dtype)[None]], -1)
             raw = self.actor.act_mean(x)
             w, mask, v, order = decode_action(raw, ht, self.c, self.action_mode,  # type: ignore[arg-type]
                                               state=decision_state_of(observation, self.c, torch.float32))
@@ -166,121 +171,44 @@ class PolicyAllocator:
         import torch
 
         with torch.inference_mode():
+            if self.context is not None:
+                phi = torch.as_tensor(self.context, dtype=obs.dtype).expand(*obs.shape[:-1], len(self.context))
+                obs = torch.cat([obs, phi], -1)
             return self.actor.act_mean(obs)
 
 
-def _np_encode(obs: Observation, c: EnvConstants) -> np.ndarray:
-    """numpy twin of :func:`vlc.env.encode_observation` for one observation, [O]."""
-    fl = c.params.flight
-    h = np.asarray(obs.csi_hat, dtype=np.float64)
-    pos = np.asarray(obs.uav_pos_m, dtype=np.float64)
-    vel = np.asarray(obs.uav_vel_m_s, dtype=np.float64)
-    home = np.asarray(c.home_m)
-    half = np.asarray(c.half_extent_m)
-    f_csi = np.clip(np.log10(np.maximum(c.snr_scale * h * h, 1e-10)), -10.0, 10.0).ravel() / 5.0
-    if obs.user_pos_m is None:
-        f_users = np.zeros(3 * c.n_users)
-    else:
-        f_users = ((np.asarray(obs.user_pos_m, dtype=np.float64) - pos) / half).ravel()
-    sl = float(obs.slots_left)
-    slack = min(float(np.linalg.norm(home - pos)) / (max(sl, 1.0) * fl.v_max_m_s * fl.slot_s), 2.0)
-    parts = [f_csi, f_users, (pos - home) / half, vel / fl.v_max_m_s, [sl / fl.n_slots, slack]]
-    if c.has_field:  # the autopilot's wind estimate (vlc.env.spaces.encode_observation)
-        wind = np.zeros(2) if obs.wind_estimate_m_s is None else np.asarray(obs.wind_estimate_m_s, np.float64)
-        parts.append(wind / WIND_SCALE_M_S)
-    return np.concatenate(parts)
-
-
-def _np_decode(raw: np.ndarray, h_hat: np.ndarray, c: EnvConstants, action_mode: str,
-               obs: Observation | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
-    """numpy twin of :func:`vlc.env.decode_action` for one action [D] (see there); the
-    orbit-residual action needs the observation ``obs``."""
-    raw = np.clip(raw, -1.0, 1.0)
-    n, k = c.n_leds, c.n_users
-    vmax = c.params.flight.v_max_m_s
-    scores, votes = raw[:n], None
-    if action_mode in ("common-beam", "orbit-residual"):  # residuals on greedy's votes (vlc/env/beam.py)
-        votes = led_votes_np(h_hat)
-        scores = scores + votes / max(float(votes.max()), 1e-300)
-    top = np.argsort(-scores, kind="stable")[: c.n_active]
-    mask = np.zeros(n, dtype=bool)
-    mask[top] = True
-    if action_mode == "orbit-residual":
-        if obs is None:
-            raise ValueError("the orbit-residual action needs the observation")
-        gamma = c.sinr_min * margin_factor_db(np.asarray(raw[n + ORBIT_DIMS:], float))
-        w, order = common_beam_np(h_hat, mask, gamma, c.beam, votes)
-        return w * mask[:, None], mask, _orbit_wish_np(raw[n:n + ORBIT_DIMS], obs, c), order
-    v = raw[n:n + 3] * vmax
-    v = v * (vmax / max(float(np.linalg.norm(v)), vmax))
-    rest = raw[n + 3:]
-    if action_mode == "full":
-        a = rest.reshape(n, k)
-        w = c.swing_a * a / np.maximum(np.abs(a).sum(-1, keepdims=True), 1.0)
-        return w * mask[:, None], mask, v, None
-    if action_mode == "common-beam":
-        w, order = common_beam_np(h_hat, mask, c.sinr_min * margin_factor(np.asarray(rest, float)), c.beam, votes)
-        return w * mask[:, None], mask, v, order
-    hm = h_hat * mask[None, :]
-    beams = np.maximum(hm.T, 0.0)
-    beams = beams / np.maximum(np.abs(beams).max(0, keepdims=True), 1e-30)
-    g = hm @ beams
-    order = np.argsort(np.abs(np.diagonal(g)), kind="stable")
-    gs = g[np.ix_(order, order)]
-    gamma_s = c.sinr_min * np.power(10.0, 0.5 * (rest + 1.0))[order]
-    diag2 = np.diagonal(gs) ** 2
-    p2 = np.zeros(k)
-    for pos in range(k - 1, -1, -1):
-        if diag2[pos] > 0:
-            interf = float((gs[pos, pos + 1:] ** 2 * p2[pos + 1:]).sum())
-            p2[pos] = gamma_s[pos] * (interf + c.noise_amp2) / diag2[pos]
-    amp = np.zeros(k)
-    amp[order] = np.sqrt(p2)
-    amp = np.nan_to_num(amp, nan=0.0, posinf=0.0)
-    w = beams * amp[None, :]
-    row = float(np.abs(w).sum(-1).max())
-    w = w * (c.swing_a / max(row, c.swing_a))
-    return w * mask[:, None], mask, v, order
-
-
-def _orbit_wish_np(a: np.ndarray, obs: Observation, c: EnvConstants) -> np.ndarray:
-    """The orbit-residual action's velocity wish [3] (vlc/env/orbit.py): the orbit
-    demonstrator's rule (OrbitAllocator.decide) with the decoded circle."""
-    from vlc.alloc.baselines import _limit_velocity, _must_go_home, _toward, orbit_velocity
-
-    p = c.params
-    if _must_go_home(obs, p):
-        return _toward(np.asarray(p.flight.home_m, dtype=float), obs, p)
-    if obs.user_pos_m is None or len(obs.user_pos_m) == 0:
-        return _limit_velocity(np.zeros(3), np.asarray(obs.uav_vel_m_s, dtype=float), p)
-    radius, speed, climb, offset = orbit_parameters(np.asarray(a, float), c.orbit, p)
-    return orbit_velocity(obs, p, float(radius), float(speed), float(climb), np.asarray(offset, float),
-                          gain=c.orbit.gain, lookahead=c.orbit.lookahead)
-
-
 def _meta_of(params: SystemParams, *, algo: str, action_mode: str, hidden: tuple[int, ...],
-             info: dict[str, Any] | None) -> dict[str, Any]:
-    return {
+             info: dict[str, Any] | None, context: Any = None) -> dict[str, Any]:
+    out = {
         "format": POLICY_FORMAT, "version": POLICY_VERSION, "algo": algo, "action_mode": action_mode,
         "hidden": list(hidden), "n_obs": observation_dim(params), "n_act": action_dim(params, action_mode),  # type: ignore[arg-type]
         "n_leds": params.led.n_leds, "n_users": params.comm.n_users, "params": params.to_dict(),
         "info": dict(info or {}),
     }
+    if context is not None:
+        out["context"] = [float(x) for x in np.asarray(context, dtype=np.float32)]
+    return out
 
 
 def save_policy(path: str | Path, actor: Any, params: SystemParams, *, algo: str, action_mode: str,
                 hidden: tuple[int, ...], info: dict[str, Any] | None = None,
-                critic: Any = None, log_alpha: float | None = None, reference: Any = None) -> Path:
+                critic: Any = None, log_alpha: float | None = None, reference: Any = None,
+                context: Any = None, extra: dict[str, Any] | None = None) -> Path:
     """Write a policy file ``path`` (.pt, torch) and its numpy twin (same stem, ``.npz``),
     each atomically (a temporary file renamed into place). ``critic`` (the twin critics)
     and ``log_alpha`` are kept in the .pt when given, for meta-adaptation; so is
     ``reference``, the frozen warm-start clone (an actor) that is the trust region of the
-    adaptation updates (SACConfig.bc_weight)."""
+    adaptation updates (SACConfig.bc_weight). ``context``: the context phi [C] of a
+    context-conditioned actor (both files); ``extra``: more .pt-only state (the context
+    inner loop's reward model and step, vlc/alloc/cavia.py)."""
     import torch
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    blob: dict[str, Any] = _meta_of(params, algo=algo, action_mode=action_mode, hidden=hidden, info=info)
+    blob: dict[str, Any] = _meta_of(params, algo=algo, action_mode=action_mode, hidden=hidden, info=info,
+                                    context=context)
+    for k, v in (extra or {}).items():
+        blob[k] = v
     blob["actor"] = {k: v.detach().clone() for k, v in actor.state_dict().items()}
     if critic is not None:
         blob["critic"] = {k: v.detach().clone() for k, v in critic.state_dict().items()}
@@ -376,6 +304,14 @@ def load_policy(path: str | Path, params: SystemParams | None = None) -> PolicyA
     if (blob["n_obs"], blob["n_act"]) != (observation_dim(use), action_dim(use, mode)):
         raise PolicyError(f"{path}: network shape ({blob['n_obs']} in, {blob['n_act']} out) does not fit "
                           f"these parameters ({observation_dim(use)}, {action_dim(use, mode)})")
+    context = blob.get("context")
+    try:
+        context = None if context is None else np.asarray(context, dtype=np.float32).reshape(-1)
+    except (TypeError, ValueError):
+        raise PolicyError(f"{path}: its context is not a list of numbers") from None
+    if context is not None and not np.all(np.isfinite(context)):
+        raise PolicyError(f"{path}: its context has non-finite values")
+    n_in = blob["n_obs"] + (0 if context is None else len(context))
     if params is not None and plain(params.to_dict()) != plain(blob["params"]):
         diff = _param_diff(plain(blob["params"]), plain(params.to_dict()))
         if (str(path), diff) not in _warned_params:  # once per file and difference, not per load
@@ -385,7 +321,7 @@ def load_policy(path: str | Path, params: SystemParams | None = None) -> PolicyA
     if state is None:
         from vlc.alloc.common import Actor
 
-        actor = Actor(blob["n_obs"], blob["n_act"], tuple(blob["hidden"]))
+        actor = Actor(n_in, blob["n_act"], tuple(blob["hidden"]))
         try:
             actor.load_state_dict(blob["actor"])
         except RuntimeError as exc:
@@ -395,9 +331,9 @@ def load_policy(path: str | Path, params: SystemParams | None = None) -> PolicyA
             actor = NumpyActor(state, blob["n_act"])
         except (KeyError, ValueError) as exc:
             raise PolicyError(f"{path}: actor weights do not match the recorded shape ({exc})") from exc
-        if (actor.n_obs, actor.hidden) != (blob["n_obs"], tuple(blob["hidden"])):
+        if (actor.n_obs, actor.hidden) != (n_in, tuple(blob["hidden"])):
             raise PolicyError(f"{path}: actor weights ({actor.n_obs} in, hidden {actor.hidden}) do not match "
-                              f"the recorded shape ({blob['n_obs']} in, hidden {tuple(blob['hidden'])})")
+                              f"the recorded shape ({n_in} in, hidden {tuple(blob['hidden'])})")
     pol = PolicyAllocator(actor, use, action_mode=mode, algo=blob["algo"],
                           meta={"path": str(path), **blob.get("info", {})})
     pol.critic_state = blob.get("critic")
@@ -405,6 +341,8 @@ def load_policy(path: str | Path, params: SystemParams | None = None) -> PolicyA
     ref = blob.get("reference")
     pol.reference_state = blob["actor"] if isinstance(ref, str) and ref == "actor" else ref
     pol.hidden = tuple(blob["hidden"])
+    pol.context = context
+    pol.extra = {k: blob[k] for k in ("reward_model", "log_beta", "cavia") if k in blob}
     return pol
 
 

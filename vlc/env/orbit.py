@@ -48,14 +48,19 @@ class OrbitBase:
     lookahead: float = 1.0
 
 
-# Per profile: the physical default (docs/orbit_sweep.md) and the field profile's circle tuned
-# on its training tasks (benchmarks/field_bound.py, docs/field.md).
-ORBIT_BASES: dict[str, OrbitBase] = {"physical": OrbitBase(), "field": OrbitBase()}
+# Per (profile, N; None: any N): the physical default (docs/orbit_sweep.md) and the field
+# profile's circles tuned on its training tasks (benchmarks/field_bound.py, docs/field.md).
+ORBIT_BASES: dict[tuple[str, int | None], OrbitBase] = {
+    ("physical", None): OrbitBase(),
+    ("field", 10): OrbitBase(radius_m=4.0, speed_m_s=3.0, climb_m=0.0),
+    ("field", 20): OrbitBase(radius_m=4.0, speed_m_s=3.0, climb_m=3.0),
+}
 
 
 def orbit_base(params: SystemParams) -> OrbitBase:
-    """The base circle of ``params``' profile (the physical one for unknown names)."""
-    return ORBIT_BASES.get(params.name, OrbitBase())
+    """The base circle of ``params``' profile and N (the physical one for unknown names)."""
+    key = (params.name, params.led.n_leds)
+    return ORBIT_BASES.get(key, ORBIT_BASES.get((params.name, None), OrbitBase()))
 
 
 def _pw(a: Any, lo: float, base: float, hi: float) -> Any:

@@ -43,7 +43,7 @@ from vlc.params import PROFILES, SystemParams, profile
 log = logging.getLogger(__name__)
 
 EVAL_STREAM = 0x6576616C  # "eval": the held-out task stream, distinct from training seeds
-POLICY_NAMES = ("greedy", "random", "oracle", "meta-sac", "sac", "ppo")
+POLICY_NAMES = ("greedy", "orbit", "orbit-fit", "random", "oracle", "meta-sac", "sac", "ppo")
 STATEFUL = ("random", "oracle")
 
 HOME_TOL_M = 0.5  # a mission "ends at home" within this distance (the env's return is exact)
@@ -102,6 +102,12 @@ def make_allocator(spec: str, params: SystemParams, *, seed: int = 0,
         from vlc.alloc.baselines import RandomAllocator
 
         return RandomAllocator(params, seed=seed)
+    if spec == "orbit":  # the profile's orbit demonstrator (the tuned circle on the field profile)
+        from vlc.alloc.baselines import OrbitAllocator
+
+        return OrbitAllocator(params)
+    if spec == "orbit-fit":
+        raise EvaluationError("orbit-fit adapts between sorties: use it with --adapt K")
     if spec == "oracle":
         try:
             from vlc.alloc.oracle import OracleAllocator
@@ -180,13 +186,18 @@ def _no_clock() -> float:
 
 def evaluate_allocators(allocators: Sequence[Allocator], params: SystemParams, tasks: Sequence[Any], *,
                         seed: int = 0, clock: Callable[[], float] | None = None,
-                        on_slot: Callable[[int, int], None] | None = None) -> EvalResult:
+                        on_slot: Callable[[int, int], None] | None = None,
+                        records: list[list[dict[str, Any]]] | None = None) -> EvalResult:
     """Fly ``tasks`` (one mission each) with ``allocators[i]`` deciding mission i.
 
     One allocator per mission, so stateful allocators (random's generator, an adapting
     policy) keep one state per mission; pass the same object repeatedly for a stateless one.
     clock: a monotonic clock in seconds (e.g. ``time.perf_counter``) to time ``decide()``;
     None skips timing. on_slot(slot, n_slots) is called after every slot (progress).
+    records: one list per mission that receives every slot's record for adaptation
+    (vlc/alloc/adapt.py: the policy's input and raw action, the slot's true propulsion power
+    as the measured one, its LED and circuit power, violations; plus the executed velocity and
+    the wind estimate).
     """
     import torch
 
@@ -224,8 +235,12 @@ def evaluate_allocators(allocators: Sequence[Allocator], params: SystemParams, t
         i_dc = {float(a.i_dc_a) for a in decisions}
         if len(i_dc) != 1:
             raise EvaluationError(f"allocations of one slot use different DC biases {sorted(i_dc)}")
+        wind = env.wind_estimate()
         _, _, _, info = env.step_decoded(w, mask, v, order=order, i_dc_a=i_dc.pop())
         m = info["metrics"]
+        if records is not None:
+            for i, a in enumerate(decisions):
+                records[i].append(_slot_record(slot, a, m, i, info["vel_m_s"][i], None if wind is None else wind[i]))
         sr = m.sum_rate_bit_s_hz.numpy()
         p_tx = (m.p_led_w + m.p_cir_w).numpy()
         acc["sum_rate"] += sr
@@ -252,11 +267,26 @@ def evaluate_allocators(allocators: Sequence[Allocator], params: SystemParams, t
                       latency_ms=latency, n_slots=n_slots)
 
 
+def _slot_record(slot: int, a: Allocation, m: Any, i: int, vel: Any, wind: Any) -> dict[str, Any]:
+    def arr(x: Any) -> list[float] | None:
+        return None if x is None else [float(v) for v in np.asarray(x).reshape(-1)]
+
+    return {"slot": slot, "policy_input": arr(a.policy_input), "action_raw": arr(a.action_raw),
+            "p_prop_measured_w": float(m.p_prop_w[i]), "p_led_w": float(m.p_led_w[i]), "p_cir_w": float(m.p_cir_w[i]),
+            "violation": arr(m.violation[i]), "feasible": bool(m.feasible[i]), "vel_m_s": arr(vel),
+            "wind_estimate_m_s": arr(wind)}
+
+
 def evaluate(spec: str, params: SystemParams, n_tasks: int, seed: int, *,
              clock: Callable[[], float] | None = None,
              on_slot: Callable[[int, int], None] | None = None,
-             oracle_kwargs: dict[str, Any] | None = None) -> EvalResult:
-    """Build the allocator(s) for ``spec`` and evaluate them on held-out tasks."""
+             oracle_kwargs: dict[str, Any] | None = None, adapt: int | None = None) -> EvalResult:
+    """Build the allocator(s) for ``spec`` and evaluate them on held-out tasks; with ``adapt``
+    = K, after K updates on one earlier sortie of each task (vlc/experiments/adaptation.py)."""
+    if adapt is not None:
+        from vlc.experiments.adaptation import evaluate_adapted
+
+        return evaluate_adapted(spec, params, n_tasks, seed, adapt, clock=clock, on_slot=on_slot)  # type: ignore[no-any-return]
     tasks = held_out_tasks(params, n_tasks, seed)
     if spec in STATEFUL:  # one allocator per mission (random: own generator; oracle: hover target)
         allocs = [make_allocator(spec, params, seed=seed * 100_003 + i, oracle_kwargs=oracle_kwargs)
@@ -281,6 +311,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--slots", type=int, default=None, help="L, slots per mission (default: profile)")
     parser.add_argument("--tasks", type=int, default=20, help="held-out tasks (missions), default 20")
     parser.add_argument("--seed", type=int, default=0, help="seed of the held-out task stream")
+    parser.add_argument("--adapt", type=int, default=None, metavar="K",
+                        help="K updates on one earlier sortie of the same task before the scored sortie "
+                             "(learned policies and orbit-fit; K = 0: none)")
     parser.add_argument("--json", action="store_true", help="print the result as JSON")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
@@ -360,7 +393,7 @@ def run(args: argparse.Namespace) -> int:
 
     try:
         res = evaluate(args.policy, params, args.tasks, args.seed, clock=time.perf_counter,
-                       on_slot=on_slot)
+                       on_slot=on_slot, adapt=args.adapt)
     except ValueError as exc:  # EvaluationError and bad parameters
         print(f"uav-vlc evaluate: {exc}", file=sys.stderr)
         return 2
