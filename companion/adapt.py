@@ -120,9 +120,10 @@ def load_sortie(folder: Path, ids: set[str], meta: dict[str, Any], policy: Path)
                          f"itself: fallbacks or a rule-based allocator)")
     if bad:
         s.notes.append(f"{folder}: {bad} corrupt line{'s' if bad != 1 else ''} of {FILE} skipped")
-    unmeasured = sum(1 for x in slots if x.get("p_prop_measured_w") is None)
+    unmeasured = sum(1 for x in slots if x.get("p_prop_measured_w") is None and x.get("policy_input") is not None)
     if unmeasured:
-        s.notes.append(f"{folder}: {unmeasured} slot{'s' if unmeasured != 1 else ''} without measured power")
+        s.notes.append(f"{folder}: {unmeasured} slot{'s' if unmeasured != 1 else ''} without measured power "
+                       f"(the model's propulsion stands in)")
     return s
 
 
@@ -142,16 +143,60 @@ def output_paths(out: Path, policy: Path, force: bool) -> tuple[Path, Path]:
     return q_pt, q_npz
 
 
+class _Adapter:
+    """The learning side's adaptation (``vlc.alloc.adapt``: ``adapt_policy`` and
+    ``save_adapted``, contract section 4) behind one call: ``adapter(P, sorties, steps=,
+    seed=, params=)`` returns an object with ``save(path)``."""
+
+    def __init__(self, path: str, sorties: list[list[dict[str, Any]]], *, steps: int, seed: int,
+                 params: Any = None) -> None:
+        import torch  # noqa: F401 - the [train] extra; missing: ModuleNotFoundError("torch")
+
+        from vlc.alloc import adapt as learning
+
+        self._save = learning.save_adapted
+        try:
+            self.policy = learning.adapt_policy(path, sorties, steps=steps, seed=seed, params=params)
+        except learning.AdaptError as exc:
+            raise AdaptError(str(exc)) from None
+
+    def save(self, path: Path) -> None:
+        self._save(self.policy, path)
+
+
 def adaptation_function() -> Any:
-    """The learning side's ``vlc.alloc.adapt.adapt_policy`` (imports torch: a missing torch
-    propagates as ModuleNotFoundError, which the command line turns into the extra's line)."""
+    """The learning side's adaptation (imports torch: a missing torch propagates as
+    ModuleNotFoundError, which the command line turns into the extra's one line)."""
     try:
-        from vlc.alloc.adapt import adapt_policy
+        import vlc.alloc.adapt  # noqa: F401
     except ModuleNotFoundError as exc:
         if exc.name == "vlc.alloc.adapt":
             raise AdaptError("this build has no adaptation function (vlc.alloc.adapt)") from None
         raise
-    return adapt_policy
+    return _Adapter
+
+
+def records_for_adaptation(s: Sortie) -> list[dict[str, Any]]:
+    """The sortie's slot lines as the adaptation function takes them: where the battery did
+    not measure a slot, the model's propulsion stands in for ``p_prop_measured_w`` (said, and
+    marked ``p_prop_source: "model"``); the others keep the measured one."""
+    out = []
+    for x in s.slots:
+        r = dict(x)
+        r["p_prop_source"] = "measured"
+        if r.get("p_prop_measured_w") is None and r.get("policy_input") is not None:
+            r["p_prop_measured_w"], r["p_prop_source"] = r.get("p_prop_w"), "model"
+        out.append(r)
+    return out
+
+
+def flight_params(head: dict[str, Any]) -> Any:
+    """The ``vlc`` parameters the sortie flew with (profile, N, K, L from its header)."""
+    from vlc.params import profile
+
+    p = profile(str(head.get("profile")))
+    return p.with_(led={"n_leds": int(head["n_leds"])}, comm={"n_users": int(head["n_users"])},
+                   flight={"n_slots": int(head["n_slots"])})
 
 
 def adapt_flights(flights: list[str | Path], policy: str | Path, out: str | Path, *, steps: int = DEFAULT_STEPS,
@@ -173,10 +218,10 @@ def adapt_flights(flights: list[str | Path], policy: str | Path, out: str | Path
     say(f"adapting {source} from {len(sorties)} sortie{'s' if len(sorties) != 1 else ''} "
         f"({n_tr} transitions), {steps} update{'s' if steps != 1 else ''}, seed {seed}")
     t0 = time.monotonic()
-    kw: dict[str, Any] = {"steps": steps, "seed": seed}
+    kw: dict[str, Any] = {"steps": steps, "seed": seed, "params": flight_params(sorties[0].head)}
     if "progress" in inspect.signature(adapt_policy).parameters:
         kw["progress"] = lambda k, n: say(f"  update {k}/{n}")
-    adapted = adapt_policy(str(source), [s.slots for s in sorties], **kw)
+    adapted = adapt_policy(str(source), [records_for_adaptation(s) for s in sorties], **kw)
     tmp = q_pt.with_name(f".{q_pt.stem}.{os.getpid()}.tmp.pt")
     try:
         adapted.save(tmp)

@@ -40,6 +40,7 @@ class Kinematics:
     max_speed_m_s: float = float("nan")
     max_accel_m_s2: float = float("nan")
     in_box: bool = True
+    mean_vel_m_s: list[float] | None = None  # ENU mean of the reported velocity over the slot
 
 
 @dataclass
@@ -126,7 +127,8 @@ def kinematics(history: Any, t_a: float, t_b: float, box_min_m: Any, box_max_m: 
     reported velocity over >= 0.2 s."""
     samples = [s for s in history if t_a <= s.t_s <= t_b]
     if len(samples) < 2:
-        return Kinematics(tel_samples=len(samples))
+        return Kinematics(tel_samples=len(samples),
+                          mean_vel_m_s=[float(x) for x in samples[0].vel_m_s] if samples else None)
     t = np.array([s.t_s for s in samples])
     v = np.array([s.vel_m_s for s in samples])
     p = np.array([s.pos_m for s in samples])
@@ -141,7 +143,8 @@ def kinematics(history: Any, t_a: float, t_b: float, box_min_m: Any, box_max_m: 
         acc = max(acc, float(np.linalg.norm(v[j] - v[i]) / (t[j] - t[i])))
     lo, hi = np.asarray(box_min_m), np.asarray(box_max_m)
     in_box = bool(np.all(p >= lo - 1e-6) and np.all(p <= hi + 1e-6))
-    return Kinematics(tel_samples=len(samples), max_speed_m_s=speed, max_accel_m_s2=acc, in_box=in_box)
+    return Kinematics(tel_samples=len(samples), max_speed_m_s=speed, max_accel_m_s2=acc, in_box=in_box,
+                      mean_vel_m_s=[float(x) for x in v.mean(0)])
 
 
 #: the per-slot fields published on MQTT (``<prefix>/<sysid>/slot``)

@@ -19,8 +19,8 @@ voltage x current of the autopilot's battery telemetry over the slot, ``p_batter
 p_battery_w - avionics; ``p_prop_measured_w`` = that minus the model's ``p_led_w`` and
 ``p_cir_w``), the model's ``p_prop_w``, ``p_led_w``, ``p_cir_w``, ``p_tot_w``,
 ``rates_bit_s_hz`` [K], ``sum_rate_bit_s_hz``, ``feasible``, ``violation`` [9],
-``wind_estimate_m_s`` (east, north, or null), ``interrupted`` and ``done`` (the mission's
-last slot). The next observation of slot l is slot l + 1's ``policy_input``
+``wind_estimate_m_s`` (east, north, or null), ``vel_m_s`` (the mean ENU velocity over the
+slot from the vehicle's telemetry), ``interrupted`` and ``done`` (the mission's last slot). The next observation of slot l is slot l + 1's ``policy_input``
 (docs/companion.md); :func:`read_transitions` pairs them (``next_policy_input``).
 
 Writing never stops the flight (a full disk: the journal stops and says so once, like
@@ -110,7 +110,9 @@ def slot_line(rec: Any) -> dict[str, Any]:
         "rates_bit_s_hz": None if sc is None else list(sc.rates_bit_s_hz),
         "sum_rate_bit_s_hz": None if sc is None else sc.sum_rate_bit_s_hz,
         "feasible": None if sc is None else sc.feasible, "violation": None if sc is None else list(sc.violation),
-        "wind_estimate_m_s": _vec(rec.wind_estimate_m_s), "interrupted": rec.interrupted,
+        "wind_estimate_m_s": _vec(rec.wind_estimate_m_s),
+        "vel_m_s": None if rec.kinematics is None else rec.kinematics.mean_vel_m_s,
+        "interrupted": rec.interrupted,
         "done": rec.slots_left <= 1,
     })
     return line

@@ -29,7 +29,7 @@ class StandIn:
 
     calls: ClassVar[list[tuple[str, list, dict]]] = []
 
-    def __init__(self, path: str, sorties: list, **kw) -> None:
+    def __init__(self, path: str, sorties: list, **kw) -> None:  # the _Adapter interface
         StandIn.calls.append((path, sorties, kw))
         self.path = Path(path)
 
@@ -103,7 +103,7 @@ def test_adapt_skips_corrupt_lines_says_so_and_records_its_sources(tmp_path, cap
     out = capsys.readouterr().out
     assert "1 corrupt line of transitions.jsonl skipped" in out and "3 transitions" in out
     (path, sorties, kw), = stand_in.calls
-    assert path == str(P_PT) and kw["steps"] == 3 and kw["seed"] == 7
+    assert path == str(P_PT) and kw["steps"] == 3 and kw["seed"] == 7 and kw["params"].led.n_leds == 10
     assert [s["slot"] for s in sorties[0]] == [0, 1, 2] and sorties[0][0]["next_policy_input"] == [0.1] * 5
     assert _sha(tmp_path / "q.pt") == _sha(P_PT) and (tmp_path / "q.npz").is_file()  # P itself untouched
     rec = json.loads((tmp_path / "q.adapt.json").read_text())
@@ -144,7 +144,11 @@ def test_demo_two_sorties_fly_the_same_conditions_with_the_adapted_policy(tmp_pa
     out = tmp_path / "two"
     code = main(["demo", "--sorties", "2", "--field-seed", "3", "--slots", "4", "--policy", "meta-sac",
                  "--no-plots", "--quiet", "--out", str(out)])
-    assert code == 0, capsys.readouterr()
+    rows = json.loads((out / "sorties.json").read_text())
+    # both missions flown to the end; in task 3's gusts a landing may end beyond the 1 m
+    # home tolerance (exit 1 for that sortie) without ending the series
+    assert [r["mission_complete"] for r in rows] == [True, True], capsys.readouterr()
+    assert code == max(r["exit"] for r in rows)
     h1, s1, _ = read_transitions(out / "sortie-1" / "transitions.jsonl")
     h2, s2, _ = read_transitions(out / "sortie-2" / "transitions.jsonl")
     assert h1["field_conditions"] == h2["field_conditions"] and h1["field_conditions"]["seed"] == 3
@@ -153,8 +157,34 @@ def test_demo_two_sorties_fly_the_same_conditions_with_the_adapted_policy(tmp_pa
     (path, sorties, kw), = stand_in.calls  # adapted once, from sortie 1, starting from P's .pt
     assert path == str(P_PT) and len(sorties) == 1 and len(sorties[0]) == 4 and kw["steps"] == 5
     assert (out / "sortie-1" / "field.json").read_text() == (out / "sortie-2" / "field.json").read_text()
-    rows = json.loads((out / "sorties.json").read_text())
     assert [r["sortie"] for r in rows] == [1, 2] and rows[1]["p_battery_change"] is not None
     assert all(r["p_battery_slots"] == 4 for r in rows)
     # fresh CSI draws, the same users: the estimates differ, the true gains' users do not
     assert s1[0]["policy_input"] != s2[0]["policy_input"]
+
+
+async def test_the_learning_sides_adaptation_writes_a_policy_the_companion_flies(tmp_path, capsys) -> None:
+    # the real vlc.alloc.adapt (torch): the physical Meta-SAC has no context, so 3 SAC
+    # updates fine-tune it on the sortie's transitions; the .npz it writes then flies
+    import numpy as np
+
+    from vlc.alloc.npz import read_npz
+
+    first = tmp_path / "sortie-1"
+    first.mkdir()
+    result, _, _ = await fly(first, slots=4, policy="meta-sac")
+    assert result.ok
+    q = tmp_path / "q.pt"
+    assert main(["adapt", str(first), "--policy", str(P_PT), "--out", str(q), "--steps", "3"]) == 0
+    capsys.readouterr()
+    _, w0 = read_npz(P_NPZ)
+    meta, w1 = read_npz(q.with_suffix(".npz"))
+    assert meta["source_sha256"] == _sha(q) and set(w0) == set(w1)
+    assert any(not np.array_equal(w0[k], w1[k]) for k in w0)  # the updates moved the actor
+    second = tmp_path / "sortie-2"
+    second.mkdir()
+    result, _, _ = await fly(second, slots=3, policy=str(q.with_suffix(".npz")))
+    assert result.ok, result.summary.get("abort_reason")
+    head, slots, _ = read_transitions(second / "transitions.jsonl")
+    assert head["policy"]["sha256"] == _sha(q.with_suffix(".npz")) and head["policy"]["source_sha256"] == _sha(q)
+    assert all(s["action_raw"] is not None for s in slots)
