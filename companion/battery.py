@@ -128,7 +128,10 @@ class BatteryMeter:
         if not (0.0 < v <= lim.max_voltage_v) or i > lim.max_current_a or v * i > lim.max_power_w:
             return self.rejections.reject("out_of_bounds", f"{t} {v:.3f} V {i:.2f} A")
         self._last_frame[t] = frame
-        self._samples[t].append(_Sample(self._clock(), v, i))
+        # arrival on the mission clock, to the microsecond: a lock-step clock reaches the same
+        # instant through different float sums in two runs (1e-13 s apart); the same records
+        # need the same times
+        self._samples[t].append(_Sample(round(self._clock(), 6), v, i))
         self.accepted += 1
 
     def _read(self, m: Any, t: str) -> tuple[float, float] | None:
@@ -155,7 +158,9 @@ class BatteryMeter:
 
     # --- windows ---------------------------------------------------------------------
     def mean_power(self, t0_s: float, t1_s: float) -> PowerReading:
-        """Mean power [W] over [t0_s, t1_s] (mission s) from BATTERY_STATUS, else SYS_STATUS."""
+        """Mean power [W] over [t0_s, t1_s] (mission s, taken to the microsecond) from
+        BATTERY_STATUS, else SYS_STATUS."""
+        t0_s, t1_s = round(t0_s, 6), round(t1_s, 6)
         first = self._window("BATTERY_STATUS", t0_s, t1_s)
         if first.power_w is not None:
             return first

@@ -322,3 +322,22 @@ async def test_hostile_battery_and_wind_frames_are_refused_and_the_measurement_h
     m, c = result.summary["mean_p_battery_w"], clean.summary["mean_p_battery_w"]
     assert m == pytest.approx(c, rel=0.005)
     assert all(r["wind_est_east_m_s"] == pytest.approx(3.0, abs=1e-4) for r in comp.slot_records)
+
+
+def test_lock_step_gives_the_same_records_in_field_conditions(tmp_path) -> None:
+    """docs/reproducibility.md with the measured columns: the same seed and conditions give
+    the same slot records (but the wall-clock columns) and the same transition journal."""
+    from companion.cli import main
+    from companion.records import read_journal
+
+    wall = {"wall_unix_s", "decision_ms", "planner_ms"}
+    runs = []
+    for name in ("a", "b"):
+        out = tmp_path / name
+        assert main(["demo", "--lockstep", "--slots", "8", "--seed", "3", "--field-seed", "3", "--no-plots",
+                     "--quiet", "--out", str(out)]) in (0, 1)  # 1: a gust at the touch-down (home tolerance)
+        runs.append(([{k: v for k, v in r.items() if k not in wall} for r in read_journal(out / "slots.jsonl")],
+                     (out / "transitions.jsonl").read_text()))
+    assert len(runs[0][0]) == 8 and runs[0][0][0]["p_battery_w"] is not None
+    assert runs[0][0] == runs[1][0]
+    assert runs[0][1] == runs[1][1]
