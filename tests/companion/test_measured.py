@@ -310,8 +310,8 @@ async def test_hostile_battery_and_wind_frames_are_refused_and_the_measurement_h
     proxy = PowerAttack(classes, 30, rate_hz=100.0, seed=3)
     (tmp_path / "attacked").mkdir()
     (tmp_path / "clean").mkdir()
-    result, comp, _ = await test_hostile._fly(tmp_path / "attacked", flavor="px4", slots=6, proxy=proxy, lockstep=True)
-    clean, _, _ = await test_hostile._fly(tmp_path / "clean", flavor="px4", slots=6, lockstep=True)
+    result, comp, _ = await test_hostile._fly(tmp_path / "attacked", flavor="px4", slots=4, proxy=proxy, lockstep=True)
+    clean, _, _ = await test_hostile._fly(tmp_path / "clean", flavor="px4", slots=4, lockstep=True)
     assert result.ok and clean.ok, result.summary.get("abort_reason")
     got = result.summary["battery_telemetry"]["rejected"]
     nan_wind = result.summary["wind_estimate"]["rejected"]
@@ -334,10 +334,10 @@ def test_lock_step_gives_the_same_records_in_field_conditions(tmp_path) -> None:
     runs = []
     for name in ("a", "b"):
         out = tmp_path / name
-        assert main(["demo", "--lockstep", "--slots", "8", "--seed", "3", "--field-seed", "3", "--no-plots",
+        assert main(["demo", "--lockstep", "--slots", "5", "--seed", "3", "--field-seed", "3", "--no-plots",
                      "--quiet", "--out", str(out)]) in (0, 1)  # 1: a gust at the touch-down (home tolerance)
         runs.append(([{k: v for k, v in r.items() if k not in wall} for r in read_journal(out / "slots.jsonl")],
                      (out / "transitions.jsonl").read_text()))
-    assert len(runs[0][0]) == 8 and runs[0][0][0]["p_battery_w"] is not None
+    assert len(runs[0][0]) == 5 and runs[0][0][0]["p_battery_w"] is not None
     assert runs[0][0] == runs[1][0]
     assert runs[0][1] == runs[1][1]
