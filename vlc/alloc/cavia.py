@@ -367,3 +367,79 @@ def clone_agent(agent: ContextAgent) -> ContextAgent:
     if agent.sac.reference is not None:
         other.sac.reference = copy.deepcopy(agent.sac.reference)
     return other
+
+
+class _PadContext(torch.nn.Module):
+    def __init__(self, dim: int) -> None:
+        super().__init__()
+        self.dim = dim
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return torch.cat([x, torch.zeros(*x.shape[:-1], self.dim, dtype=x.dtype)], -1)
+
+
+class ZeroContextActor(torch.nn.Module):
+    """The context actor seen at phi = 0 (the same parameters): what the warm start clones."""
+
+    def __init__(self, actor: Actor, dim: int) -> None:
+        super().__init__()
+        self.n_act = actor.n_act
+        self.trunk = torch.nn.Sequential(_PadContext(dim), actor.trunk)
+
+    @torch.no_grad()
+    def act_mean(self, obs: torch.Tensor) -> torch.Tensor:
+        return torch.tanh(self.trunk(obs)[..., : self.n_act])
+
+
+def warm_start_context(agent: ContextAgent, params: Any, cfg: CaviaConfig, seed: int) -> dict[str, float]:
+    """Clone ``cfg.warm_start``'s behaviour into the actor at phi = 0 (vlc/alloc/warmstart.py)
+    and keep the clone as the trust region's reference."""
+    if cfg.warm_start == "none":
+        return {}
+    from vlc.alloc.warmstart import warm_start
+
+    _o, _a, stats = warm_start(ZeroContextActor(agent.actor, agent.dim), params, cfg.warm_start,  # type: ignore[arg-type]
+                               n_tasks=cfg.warm_tasks, steps=cfg.warm_steps, action_mode=cfg.action_mode,
+                               seed=seed, dagger_rounds=cfg.dagger_rounds)
+    agent.sac.reference = copy.deepcopy(agent.sac.actor).requires_grad_(False)
+    agent.sac.reset_optimizers()
+    return stats
+
+
+def evaluate_context(agent: ContextAgent, params: Any, tasks: list[Any], action_mode: str, k: int,
+                     seed: int = 0, explore_support: bool = False) -> dict[str, dict[str, torch.Tensor]]:
+    """Two sorties per task: sortie 1 at phi = 0 (deterministic, or stochastic with
+    ``explore_support``; CSI seed ``seed + 7919``), ``k`` inner steps on it, then sortie 2
+    (CSI seed ``seed``) flown both at phi = 0 and at the adapted phi. Returns
+    ``{"k0": ..., "adapted": ...}``, each per-task [T] return, feasible, power_w, ee."""
+    from vlc.env import BatchedUavVlcEnv, TaskBatch
+
+    n = len(tasks)
+    tb = TaskBatch.from_tasks(tasks, params=params)
+    env = BatchedUavVlcEnv(params, n, action_mode=action_mode, seed=seed + 7919)  # type: ignore[arg-type]
+    obs = env.reset(tb)
+    zero = agent.zeros(n)
+    rows = []
+    for _ in range(params.flight.n_slots):
+        act = agent.act(obs, zero, deterministic=not explore_support)
+        nxt, r, done, _ = env.step(act)
+        rows.append((obs, act, r, nxt, done.float()))
+        obs = nxt
+    sup = Batch(*(torch.stack([row[j] for row in rows], 1) for j in range(5)))
+    phi = agent.inner(sup, int(k), gen=torch.Generator().manual_seed(seed)) if k > 0 else zero
+    out = {}
+    for name, ctx in (("k0", zero), ("adapted", phi)):
+        env = BatchedUavVlcEnv(params, n, action_mode=action_mode, seed=seed)  # type: ignore[arg-type]
+        obs = env.reset(tb)
+        acc = {key: torch.zeros(n) for key in ("return", "feasible", "power_w", "ee")}
+        for _ in range(params.flight.n_slots):
+            obs, r, _d, info = env.step(agent.act(obs, ctx, deterministic=True))
+            m = info["metrics"]
+            acc["return"] += r
+            acc["feasible"] += m.feasible.float()
+            acc["power_w"] += m.p_tot_w
+            acc["ee"] += m.ee_bit_j_hz
+        for key in ("feasible", "power_w", "ee"):
+            acc[key] /= params.flight.n_slots
+        out[name] = acc
+    return out

@@ -37,7 +37,7 @@ PRESETS = ("default", "smoke")
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--algo", choices=("sac", "meta-sac"), required=True, help="learning algorithm")
-    p.add_argument("--profile", default="physical", help="parameter profile (physical | paper)")
+    p.add_argument("--profile", default="physical", help="parameter profile (physical | paper | field)")
     p.add_argument("--leds", type=int, default=None, help="number of LEDs N (default: the profile's)")
     p.add_argument("--users", type=int, default=None, help="number of users K (default: the profile's)")
     p.add_argument("--steps", type=int, default=None,
@@ -59,7 +59,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--logdir", type=Path, default=None, help="TensorBoard directory (default runs/<name>)")
     p.add_argument("--no-tensorboard", action="store_true")
     p.add_argument("--time-limit", type=float, default=None, help="stop after this many seconds")
+    p.add_argument("--cpu-limit", type=float, default=None,
+                   help="stop after this many seconds of this process's CPU time (one core; a shared machine's "
+                        "wall time overstates it)")
     p.add_argument("--second-order", action="store_true", help="meta-sac: second-order MAML (torch.func)")
+    p.add_argument("--meta", choices=("cavia", "maml"), default=None,
+                   help="meta-sac's inner loop: a context vector (cavia, vlc/alloc/cavia.py; the default on the "
+                        "field profile) or all parameters (maml, the physical models')")
+    p.add_argument("--inner-steps", type=int, default=None, help="meta-sac cavia: inner steps k (default 5)")
+    p.add_argument("--context-dim", type=int, default=None, help="meta-sac cavia: context size (default 8)")
     p.add_argument("--warm-start", choices=("orbit", "greedy", "none"), default=None,
                    help="demonstrator the actor is cloned from before RL (default: orbit; smoke: none)")
     p.add_argument("--bc-weight", type=float, default=None,
@@ -70,16 +78,39 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-progress", action="store_true", help="no progress bar (log lines instead)")
 
 
+def uses_cavia(args: argparse.Namespace) -> bool:
+    """Whether meta-sac runs the context inner loop (--meta; default: on the field profile)."""
+    return args.algo == "meta-sac" and (args.meta == "cavia" or (args.meta is None and args.profile == "field"))
+
+
+def _cavia_config(args: argparse.Namespace, common: dict[str, Any]) -> Any:
+    from vlc.alloc.cavia import CaviaConfig
+
+    extra: dict[str, Any] = {}
+    if args.inner_steps is not None:
+        extra["inner_steps"] = args.inner_steps
+    if args.context_dim is not None:
+        extra["context_dim"] = args.context_dim
+    if args.preset == "smoke":
+        return CaviaConfig(n_tasks=8, meta_batch=4, support_size=32, query_size=32, generations=4,
+                           updates_per_step=1, **common, **extra)
+    return CaviaConfig(**common, **extra)
+
+
 def _configs(args: argparse.Namespace) -> tuple[Any, int, int, int]:
     """(config, steps, eval_every, eval_tasks) for the algorithm and preset."""
     from vlc.alloc.meta_sac import MetaSACConfig
     from vlc.alloc.sac import SACConfig
+
+    if args.profile == "field" and args.action_mode is None:
+        args.action_mode = "orbit-residual"  # the field models act in the orbit demonstrator's terms
 
     mode: Any = args.action_mode or "structured"
     if args.preset == "smoke":
         common: dict[str, Any] = {"hidden": (64, 64), "batch_size": 128, "learning_starts": 512, "action_mode": mode,
                   "buffer_size": 50_000}
         cfg: Any = (SACConfig(n_envs=32, updates_per_step=1, **common) if args.algo == "sac" else
+                    _cavia_config(args, common) if uses_cavia(args) else
                     MetaSACConfig(n_tasks=8, envs_per_task=4, meta_batch=4, support_size=64, query_size=64,
                                   updates_per_step=1, first_order=not args.second_order, **common))
         steps, every, n_eval = 20_000, 10_000, 8
@@ -91,12 +122,21 @@ def _configs(args: argparse.Namespace) -> tuple[Any, int, int, int]:
                   "updates_per_step": 8 if args.algo == "sac" else 2}  # a meta-update is 8 tasks x 64 samples
         if args.updates_per_step is not None:
             common["updates_per_step"] = args.updates_per_step
-        cfg = (SACConfig(**common) if args.algo == "sac" else
+        cfg = (SACConfig(**common) if args.algo == "sac" else _cavia_config(args, common) if uses_cavia(args) else
                MetaSACConfig(first_order=not args.second_order, **common))
         steps, every, n_eval = 600_000, 60_000, 32
     if args.warm_start is not None and args.preset == "smoke":
         cfg = dataclasses.replace(cfg, warm_start=args.warm_start)
     return cfg, args.steps or steps, args.eval_every or every, args.eval_tasks or n_eval
+
+
+def _cavia_trainer(params: Any, cfg: Any, seed: int) -> Any:
+    from vlc.alloc.cavia import CaviaTrainer, warm_start_context
+    from vlc.env import BatchedUavVlcEnv, sample_tasks
+
+    return CaviaTrainer(cfg, lambda n, s: BatchedUavVlcEnv(params, n, action_mode=cfg.action_mode, seed=s),
+                        lambda rng, n: sample_tasks(rng, params, n), params.flight.n_slots, seed=seed,
+                        warm=lambda agent: warm_start_context(agent, params, cfg, seed))
 
 
 def validation_tasks(params: Any, n: int) -> list[Any]:
@@ -147,10 +187,14 @@ def run(args: argparse.Namespace) -> int:
     name = out.stem
     ckpt = args.checkpoint or Path("runs") / name / "checkpoint.pt"
     curve_path = out.with_suffix(".json")
-    trainer: Any = SACTrainer(params, cfg, args.seed) if args.algo == "sac" else MetaSACTrainer(params, cfg, args.seed)
+    cavia = uses_cavia(args)
+    if cavia:
+        trainer: Any = _cavia_trainer(params, cfg, args.seed)
+    else:
+        trainer = SACTrainer(params, cfg, args.seed) if args.algo == "sac" else MetaSACTrainer(params, cfg, args.seed)
     curve: list[dict[str, float]] = []
     best: dict[str, Any] = {}
-    wall0 = 0.0
+    wall0 = cpu0 = 0.0
     if args.resume and ckpt.is_file():
         blob = torch.load(ckpt, map_location="cpu", weights_only=False)
         if blob.get("algo") != args.algo or blob.get("params") != params.to_dict():
@@ -158,6 +202,7 @@ def run(args: argparse.Namespace) -> int:
                              "delete it or drop --resume")
         trainer.load_state_dict(blob["trainer"])
         curve, wall0 = list(blob.get("curve", [])), float(blob.get("wall_s", 0.0))
+        cpu0 = float(blob.get("cpu_s", 0.0))
         best = dict(blob.get("best", {}))
         log.info("resumed %s at %d slot-steps", ckpt, trainer.env_steps)
         print(f"resumed from {ckpt} at {trainer.env_steps} slot-steps", file=sys.stderr)
@@ -169,18 +214,32 @@ def run(args: argparse.Namespace) -> int:
     val_tasks = validation_tasks(params, max(4, n_eval // 2))
     command = "uav-vlc train " + " ".join(sys.argv[2:]) if sys.argv[1:2] == ["train"] else " ".join(sys.argv)
 
+    sac_agent = trainer.agent.sac if cavia else trainer.agent
+
     def evaluate() -> dict[str, float]:
-        ev = evaluate_on_tasks(trainer.policy_actor(), params, eval_tasks, cfg.action_mode, seed=EVAL_SEED)
-        val = float(evaluate_on_tasks(trainer.policy_actor(), params, val_tasks, cfg.action_mode,
-                                      seed=VAL_SEED)["return"].mean())
+        if cavia:  # two sorties: the unadapted policy and the one adapted on sortie 1 (the objective)
+            from vlc.alloc.cavia import evaluate_context
+
+            both = evaluate_context(trainer.agent, params, eval_tasks, cfg.action_mode, cfg.inner_steps, seed=EVAL_SEED)
+            ev = {**both["adapted"], **{f"{k}_k0": v for k, v in both["k0"].items()}}
+            val = float(evaluate_context(trainer.agent, params, val_tasks, cfg.action_mode, cfg.inner_steps,
+                                         seed=VAL_SEED)["adapted"]["return"].mean())
+        else:
+            ev = evaluate_on_tasks(trainer.policy_actor(), params, eval_tasks, cfg.action_mode, seed=EVAL_SEED)
+            val = float(evaluate_on_tasks(trainer.policy_actor(), params, val_tasks, cfg.action_mode,
+                                          seed=VAL_SEED)["return"].mean())
         row = {"env_steps": trainer.env_steps, "episodes": trainer.episodes, "updates": trainer.updates,
-               "wall_s": wall0 + time.perf_counter() - t0, **{k: float(v.mean()) for k, v in ev.items()},
+               "wall_s": wall0 + time.perf_counter() - t0, "cpu_s": cpu0 + time.process_time() - c0,
+               **{k: float(v.mean()) for k, v in ev.items()},
                "val_return": val}
         curve.append(row)
         if not best or val > best["val_return"]:  # snapshot selected on validation tasks only
             best.update(val_return=val, row=row, actor=copy.deepcopy(trainer.policy_actor().state_dict()),
-                        critic=copy.deepcopy(trainer.agent.critic.state_dict()),
-                        log_alpha=trainer.agent.log_alpha.item())
+                        critic=copy.deepcopy(sac_agent.critic.state_dict()),
+                        log_alpha=sac_agent.log_alpha.item())
+            if cavia:
+                best.update(reward_model=copy.deepcopy(trainer.agent.reward_model.state_dict()),
+                            log_beta=trainer.agent.log_beta.detach().clone())
         if writer:
             for k in ("return", "feasible", "power_w", "ee"):
                 writer.add_scalar(f"eval/{k}", row[k], trainer.env_steps)
@@ -188,17 +247,26 @@ def run(args: argparse.Namespace) -> int:
 
     def save(final: bool) -> None:
         blob = {"algo": args.algo, "params": params.to_dict(), "trainer": trainer.state_dict(), "curve": curve,
-                "wall_s": wall0 + time.perf_counter() - t0, "config": dataclasses.asdict(cfg), "best": best}
+                "wall_s": wall0 + time.perf_counter() - t0, "cpu_s": cpu0 + time.process_time() - c0,
+                "config": dataclasses.asdict(cfg), "best": best}
         tmp = ckpt.with_suffix(".tmp")
         ckpt.parent.mkdir(parents=True, exist_ok=True)
         torch.save(blob, tmp)
         tmp.replace(ckpt)
         info = {"command": command, "seed": args.seed, "env_steps": trainer.env_steps, "warm_start": trainer.warm_stats,
-                "updates": trainer.updates, "wall_s": round(blob["wall_s"], 1), "final": final,
+                "updates": trainer.updates, "wall_s": round(blob["wall_s"], 1), "cpu_s": round(blob["cpu_s"], 1),
+                "final": final,
                 "config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(cfg).items()},
                 "eval": best["row"] if best else (curve[-1] if curve else None),
                 "selected": "best validation return" if best else "last"}
-        actor, critic, log_alpha = trainer.policy_actor(), trainer.agent.critic, trainer.agent.log_alpha.item()
+        actor, critic, log_alpha = trainer.policy_actor(), sac_agent.critic, sac_agent.log_alpha.item()
+        ctx: dict[str, Any] = {}
+        if cavia:
+            ctx = {"context": [0.0] * cfg.context_dim,
+                   "extra": {"reward_model": best.get("reward_model", trainer.agent.reward_model.state_dict()),
+                             "log_beta": best.get("log_beta", trainer.agent.log_beta.detach().clone()),
+                             "cavia": {k: (list(v) if isinstance(v, tuple) else v)
+                                       for k, v in dataclasses.asdict(cfg).items()}}}
         if best:  # the policy file is the snapshot with the best validation return
             actor, critic = copy.deepcopy(actor), copy.deepcopy(critic)
             actor.load_state_dict(best["actor"])
@@ -206,7 +274,7 @@ def run(args: argparse.Namespace) -> int:
             log_alpha = best["log_alpha"]
         save_policy(out, actor, params, algo=args.algo, action_mode=cfg.action_mode,
                     hidden=cfg.hidden, info=info, critic=critic, log_alpha=log_alpha,
-                    reference=trainer.agent.reference)
+                    reference=sac_agent.reference, **ctx)
         curve_path.write_text(json.dumps({"info": info, "curve": curve}, indent=1))
 
     def on_sigterm(signum: int, frame: Any) -> None:
@@ -214,7 +282,7 @@ def run(args: argparse.Namespace) -> int:
 
     import signal
     previous = signal.signal(signal.SIGTERM, on_sigterm)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     trainer.ensure_warm()  # the clone is the first snapshot evaluated (step 0)
     if trainer.warm_stats:
         log.info("warm start from %s: clone MSE %.4f", cfg.warm_start, trainer.warm_stats["mse_after"])
@@ -246,6 +314,9 @@ def run(args: argparse.Namespace) -> int:
                 last_ckpt = now
             if args.time_limit is not None and now - t0 >= args.time_limit:
                 log.warning("time limit %.0f s reached at %d slot-steps", args.time_limit, trainer.env_steps)
+                break
+            if args.cpu_limit is not None and cpu0 + time.process_time() - c0 >= args.cpu_limit:
+                log.warning("CPU limit %.0f s reached at %d slot-steps", args.cpu_limit, trainer.env_steps)
                 break
         evaluate()
         save(final=True)

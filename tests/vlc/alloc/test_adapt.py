@@ -1,0 +1,114 @@
+"""Adaptation between sorties (vlc/alloc/adapt.py, vlc/alloc/orbit_fit.py, evaluate --adapt):
+records -> transitions with the MDP's reward of the measured power, a deterministic adapted
+policy file that flies without torch, clear errors on bad records, and the weight/drag fit
+recovering known values."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from vlc.alloc.adapt import AdaptError, adapt_policy, reward_np, save_adapted, transitions
+from vlc.alloc.cavia import CaviaConfig, ContextAgent
+from vlc.alloc.orbit_fit import fit_airframe
+from vlc.alloc.policy import load_policy, save_policy
+from vlc.env import BatchedUavVlcEnv, EnvConstants, reward_from_metrics, sample_task
+from vlc.experiments.evaluate import evaluate_allocators
+from vlc.field import propulsion_power_field_w
+from vlc.params import profile
+from vlc.system import SlotMetrics
+
+
+@pytest.fixture(scope="module")
+def params():
+    return profile("field")
+
+
+@pytest.fixture(scope="module")
+def policy_file(tmp_path_factory, params):
+    """A small context policy (untrained weights: these tests are about the plumbing)."""
+    env = BatchedUavVlcEnv(params, 1, action_mode="orbit-residual")
+    cfg = CaviaConfig(hidden=(32, 32), context_dim=4, action_mode="orbit-residual")
+    torch.manual_seed(0)
+    agent = ContextAgent(env.obs_dim, env.act_dim, cfg)
+    path = tmp_path_factory.mktemp("pol") / "ctx.pt"
+    save_policy(path, agent.actor, params, algo="meta-sac", action_mode="orbit-residual", hidden=cfg.hidden,
+                critic=agent.sac.critic, log_alpha=0.0, context=np.zeros(4),
+                extra={"reward_model": agent.reward_model.state_dict(), "log_beta": agent.log_beta.detach(),
+                       "cavia": {k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(cfg).items()}})
+    return path
+
+
+@pytest.fixture(scope="module")
+def sortie(params, policy_file):
+    pol = load_policy(policy_file, params)
+    recs = [[]]
+    evaluate_allocators([pol], params, [sample_task(77, params)], seed=4, records=recs)
+    return recs[0]
+
+
+def test_reward_np_is_the_mdps(params):
+    c = EnvConstants.from_params(params)
+    g = np.random.default_rng(0)
+    p_tot = g.uniform(100.0, 500.0, 50)
+    viol = np.where(g.uniform(size=(50, 9)) < 0.2, g.uniform(0, 1, (50, 9)), 0.0)
+    feas = viol.sum(-1) == 0
+    z = torch.zeros(50)
+    m = SlotMetrics(rates_bit_s_hz=z, sum_rate_bit_s_hz=z, p_led_w=z, p_cir_w=z, p_prop_w=z,
+                    p_tot_w=torch.as_tensor(p_tot), ee_bit_j_hz=z, violation=torch.as_tensor(viol),
+                    feasible=torch.as_tensor(feas), n_active=z)
+    np.testing.assert_allclose(reward_np(p_tot, viol, feas, c), reward_from_metrics(m, c).numpy(), rtol=1e-12)
+
+
+def test_records_give_transitions_and_bad_ones_a_clear_error(params, policy_file, sortie):
+    pol = load_policy(policy_file, params)
+    n_obs = pol.net.n_obs - len(pol.context)
+    obs, act, rew, nxt, done = transitions([sortie], pol.c, n_obs, pol.net.n_act)
+    assert obs.shape == (params.flight.n_slots, n_obs) and done[-1] == 1.0 and done[:-1].sum() == 0
+    np.testing.assert_array_equal(nxt[:-1], obs[1:])
+    r0 = sortie[0]
+    p_tot = r0["p_prop_measured_w"] + r0["p_led_w"] + r0["p_cir_w"]
+    assert rew[0] == pytest.approx(reward_np(np.array([p_tot]), np.array([r0["violation"]]),
+                                             np.array([r0["feasible"]]), pol.c)[0])
+    bad = [dict(r) for r in sortie]
+    del bad[3]["p_prop_measured_w"]
+    with pytest.raises(AdaptError, match="lacks 'p_prop_measured_w'"):
+        transitions([bad], pol.c, n_obs, pol.net.n_act)
+    bad = [dict(r) for r in sortie]
+    bad[2]["p_led_w"] = float("nan")
+    with pytest.raises(AdaptError, match="non-finite"):
+        transitions([bad], pol.c, n_obs, pol.net.n_act)
+    with pytest.raises(AdaptError, match="nothing to adapt on"):
+        transitions([[{**r, "policy_input": None} for r in sortie]], pol.c, n_obs, pol.net.n_act)
+
+
+def test_adapted_context_is_deterministic_and_flies_from_the_npz(tmp_path, params, policy_file, sortie):
+    a = adapt_policy(policy_file, [sortie], steps=3, seed=5, params=params)
+    b = adapt_policy(policy_file, [sortie], steps=3, seed=5, params=params)
+    np.testing.assert_array_equal(a.context, b.context)
+    assert np.linalg.norm(a.context) > 0.0
+    assert not np.any(adapt_policy(policy_file, [sortie], steps=0, params=params).context)  # k = 0: phi = 0
+    out = save_adapted(a, tmp_path / "adapted.pt")
+    flown = load_policy(out.with_suffix(".npz"), params)
+    np.testing.assert_allclose(flown.context, a.context)
+    assert flown.meta["adapted"]["steps"] == 3
+    env = BatchedUavVlcEnv(params, 1, action_mode="orbit-residual", seed=1)
+    env.reset([sample_task(77, params)])
+    obs = env.observation(0)
+    np.testing.assert_allclose(flown.decide(obs).velocity_wish_m_s, a.decide(obs).velocity_wish_m_s, rtol=1e-6)
+
+
+def test_weight_and_drag_fit_recovers_known_values(params):
+    base = params.rotor
+    g = np.random.default_rng(3)
+    vel = g.uniform(-6, 6, (60, 3))
+    wind = np.tile([4.0, -2.0], (60, 1))
+    air = np.linalg.norm(vel[:, :2] - wind, axis=1)
+    p = propulsion_power_field_w(air, 26.0, 0.07, base)
+    recs = [{"vel_m_s": list(v), "wind_estimate_m_s": list(w), "p_prop_measured_w": float(x)}
+            for v, w, x in zip(vel, wind, p, strict=True)]
+    wn, s, rms = fit_airframe(recs, base)
+    assert wn == pytest.approx(26.0, rel=0.01) and s == pytest.approx(0.07, rel=0.03) and rms < 0.5
