@@ -52,7 +52,13 @@ def run_n(n: int, args: argparse.Namespace) -> dict:  # type: ignore[type-arg]
     import torch
 
     from vlc.alloc.baselines import GreedyAllocator
-    from vlc.alloc.orbit_search import ResidualAllocator, actions_for, full_action, orbit_grid, search
+    from vlc.alloc.orbit_search import (
+        ResidualAllocator,
+        actions_for,
+        full_action,
+        orbit_grid,
+        search,
+    )
     from vlc.experiments.evaluate import evaluate_allocators, held_out_tasks
     from vlc.experiments.stats import bootstrap_ci, ratio_ci
     from vlc.params import profile

@@ -66,7 +66,7 @@ def test_reward_np_is_the_mdps(params):
 def test_records_give_transitions_and_bad_ones_a_clear_error(params, policy_file, sortie):
     pol = load_policy(policy_file, params)
     n_obs = pol.net.n_obs - len(pol.context)
-    obs, act, rew, nxt, done = transitions([sortie], pol.c, n_obs, pol.net.n_act)
+    obs, _act, rew, nxt, done = transitions([sortie], pol.c, n_obs, pol.net.n_act)
     assert obs.shape == (params.flight.n_slots, n_obs) and done[-1] == 1.0 and done[:-1].sum() == 0
     np.testing.assert_array_equal(nxt[:-1], obs[1:])
     r0 = sortie[0]

@@ -82,7 +82,10 @@ def test_context_inner_step_descends(inner_loss):
               torch.randn(1, 40, generator=g), torch.randn(1, 40, 5, generator=g), torch.zeros(1, 40))
     phi = agent.inner(b, 1, gen=torch.Generator().manual_seed(2))
     assert float(phi.norm()) > 0.0
-    loss = (lambda p: float(agent.inner_loss(b, p, torch.Generator().manual_seed(2)).sum()))
+
+    def loss(p: torch.Tensor) -> float:
+        return float(agent.inner_loss(b, p.detach(), torch.Generator().manual_seed(2)).sum())
+
     assert loss(phi) < loss(torch.zeros_like(phi))
 
 
