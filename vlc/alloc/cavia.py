@@ -62,6 +62,7 @@ class CaviaConfig(SACConfig):
     inner_lr: float = 1.0  # initial beta (learned per context dimension)
     learn_inner_lr: bool = True
     inner_loss: str = "reward"  # "reward": the reward model's error; "td": the critics' Bellman loss
+    model_hidden: tuple[int, ...] = (64, 64)  # the reward model's layers
     updates_per_step: int = 2
 
     def __post_init__(self) -> None:
@@ -86,7 +87,7 @@ class ContextAgent:
     def __init__(self, n_obs: int, n_act: int, cfg: CaviaConfig) -> None:
         self.cfg, self.n_obs, self.n_act, self.dim = cfg, n_obs, n_act, cfg.context_dim
         self.sac = SACAgent(n_obs + cfg.context_dim, n_act, cfg)
-        self.reward_model = mlp(2 * n_obs + n_act + cfg.context_dim, 1, cfg.hidden)
+        self.reward_model = mlp(2 * n_obs + n_act + cfg.context_dim, 1, cfg.model_hidden)
         self.log_beta = torch.full((cfg.context_dim,), float(np.log(cfg.inner_lr)), requires_grad=cfg.learn_inner_lr)
         extra = [self.log_beta] if cfg.learn_inner_lr else []
         self.model_opt = torch.optim.Adam([*self.reward_model.parameters(), *extra], lr=cfg.critic_lr)

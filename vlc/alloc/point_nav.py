@@ -11,6 +11,7 @@ one inner step on a mission's rewards can tell it where the goal is.
 
 from __future__ import annotations
 
+import copy
 from typing import Any
 
 import numpy as np
@@ -61,14 +62,27 @@ def config(horizon: int = 20) -> Any:
                        learning_starts=0, batch_size=64, init_alpha=0.05, gamma=0.9, actor_lr=1e-3, critic_lr=1e-3)
 
 
-def train(iterations: int, seed: int = 0, horizon: int = 20) -> Any:
-    """Meta-train on the point task; returns the :class:`~vlc.alloc.cavia.CaviaTrainer`."""
+VAL_SEED = 4242  # validation goals: pick the snapshot (the tests use other goals)
+
+
+def train(iterations: int, seed: int = 0, horizon: int = 20, every: int = 500) -> tuple[Any, dict[str, Any]]:
+    """Meta-train on the point task; every ``every`` iterations the agent's return after one
+    inner step on 40 validation goals is measured, and the best snapshot is returned with
+    its record (the agent's state dict, the iteration, the validation returns at k = 0, 1)."""
     from vlc.alloc.cavia import CaviaTrainer
 
     tr = CaviaTrainer(config(horizon), lambda n, s: PointNavEnv(n, horizon, s), sample_goals, horizon, seed=seed)
-    for _ in range(iterations):
+    goals = sample_goals(np.random.default_rng(VAL_SEED), 40)
+    best: dict[str, Any] = {}
+    for it in range(1, iterations + 1):
         tr.iteration()
-    return tr
+        if it % every == 0 or it == iterations:
+            r = returns_after(tr.agent, goals, (0, 1), horizon=horizon, seed=VAL_SEED)
+            val = float(r[1].mean())
+            if not best or val > best["val_k1"]:
+                best = {"iteration": it, "val_k1": val, "val_k0": float(r[0].mean()),
+                        "state": copy.deepcopy(tr.agent.state_dict())}
+    return tr, best
 
 
 def returns_after(agent: Any, goals: list[np.ndarray], ks: tuple[int, ...], *, horizon: int = 20,
@@ -117,17 +131,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, required=True)
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
-    t0 = time.perf_counter()
-    tr = train(args.iterations, args.seed)
-    state = tr.agent.state_dict()
+    t0, c0 = time.perf_counter(), time.process_time()
+    _tr, best = train(args.iterations, args.seed)
+    state = best["state"]
     blob = {"format": "uav-vlc-point-nav", "iterations": args.iterations, "seed": args.seed,
-            "wall_s": round(time.perf_counter() - t0, 1),
+            "wall_s": round(time.perf_counter() - t0, 1), "cpu_s": round(time.process_time() - c0, 1),
+            "selected": {k: v for k, v in best.items() if k != "state"},
             "command": f"python -m vlc.alloc.point_nav --iterations {args.iterations} --seed {args.seed} --out {args.out.name}",
             "agent": {"sac": {k: state["sac"][k] for k in ("actor", "critic", "critic_target", "log_alpha")},
                       "reward_model": state["reward_model"], "log_beta": state["log_beta"]}}
     args.out.parent.mkdir(parents=True, exist_ok=True)
     torch.save(blob, args.out)
-    print(f"{args.out}: {args.iterations} iterations, {blob['wall_s']} s")
+    print(f"{args.out}: {args.iterations} iterations, {blob['cpu_s']} s CPU; selected {blob['selected']}")
     return 0
 
 
