@@ -72,6 +72,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="demonstrator the actor is cloned from before RL (default: orbit; smoke: none)")
     p.add_argument("--bc-weight", type=float, default=None,
                    help="trust region around the warm-start clone in the actor loss (default 4.0; 0: none)")
+    p.add_argument("--actor-lr", type=float, default=None,
+                   help="actor learning rate (default 3e-5 with the warm start: a slow drift from the clone)")
     p.add_argument("--updates-per-step", type=int, default=None,
                    help="gradient (meta-)updates per batched env step (default: the algorithm's)")
     p.add_argument("--threads", type=int, default=1, help="torch threads (1 or 2 on a shared machine)")
@@ -122,6 +124,8 @@ def _configs(args: argparse.Namespace) -> tuple[Any, int, int, int]:
                   "updates_per_step": 8 if args.algo == "sac" else 2}  # a meta-update is 8 tasks x 64 samples
         if args.updates_per_step is not None:
             common["updates_per_step"] = args.updates_per_step
+        if args.actor_lr is not None:
+            common["actor_lr"] = args.actor_lr
         cfg = (SACConfig(**common) if args.algo == "sac" else _cavia_config(args, common) if uses_cavia(args) else
                MetaSACConfig(first_order=not args.second_order, **common))
         steps, every, n_eval = 600_000, 60_000, 32
