@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import datetime as dt
 import json
+import math
 import sys
 import time
 from pathlib import Path
@@ -54,6 +55,7 @@ def run_n(n: int, args: argparse.Namespace) -> dict:  # type: ignore[type-arg]
     from vlc.alloc.baselines import GreedyAllocator
     from vlc.alloc.orbit_search import (
         ResidualAllocator,
+        WindAwareOrbit,
         actions_for,
         full_action,
         orbit_grid,
@@ -76,6 +78,7 @@ def run_n(n: int, args: argparse.Namespace) -> dict:  # type: ignore[type-arg]
     for b in range(len(WIND_BINS) - 1):
         sel = bins == b
         by_bin[b] = int(np.argmax(tr["return"][sel].mean(0))) if sel.any() else tuned
+    table = tuple((float(WIND_BINS[b + 1]), circles[by_bin[b]]) for b in range(len(WIND_BINS) - 1))
     hs = search(p, held, actions_for(p, circles, np.zeros(len(held))), seed=101)  # the informed's tuning draws
     pick = np.argmax(hs["return"], 1)
     search_s = time.perf_counter() - t0
@@ -86,8 +89,7 @@ def run_n(n: int, args: argparse.Namespace) -> dict:  # type: ignore[type-arg]
     rows = {
         "greedy": score([GreedyAllocator(p)] * len(held)),
         "tuned orbit": score([ResidualAllocator(p, full_action(circles[tuned], p), "tuned orbit")] * len(held)),
-        "wind-aware orbit": score([ResidualAllocator(p, full_action(circles[by_bin[wind_bin(t)]], p))
-                                   for t in held]),
+        "wind-aware orbit": score([WindAwareOrbit(p, table)] * len(held)),
         "informed (circle only)": score([ResidualAllocator(p, full_action(circles[i], p)) for i in pick]),
         "informed": score([ResidualAllocator(p.with_(optics={"csi_error_rel": t.conditions.csi_error_rel}),
                                              full_action(circles[i], p)) for t, i in zip(held, pick, strict=True)]),
@@ -104,6 +106,7 @@ def run_n(n: int, args: argparse.Namespace) -> dict:  # type: ignore[type-arg]
     return {"n_leds": n, "circles": len(circles), "train_tasks": len(train), "tasks": len(held),
             "tuned": circles[tuned].label(), "tuned_circle": circles[tuned].__dict__,
             "wind_aware": {f"{WIND_BINS[b]:g}-{WIND_BINS[b + 1]:g} m/s": circles[i].label() for b, i in by_bin.items()},
+            "wind_aware_table": [[u if math.isfinite(u) else None, c.__dict__] for u, c in table],
             "informed_picks": [circles[i].label() for i in pick], "search_s": search_s,
             "G": float(g), "rows": summ, "per_task": rows}
 

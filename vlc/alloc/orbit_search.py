@@ -13,6 +13,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -106,6 +107,48 @@ class ResidualAllocator:
                                        "orbit-residual", observation)
         return Allocation(precoder_a=w, led_mask=mask, i_dc_a=self.c.i_dc_a, velocity_wish_m_s=v,
                           sic_order=order, source=self.name)
+
+
+# The wind-aware orbit's circle per bin of the autopilot's wind-estimate speed, per (profile, N):
+# the circle of best mean return on the field profile's training tasks in that bin
+# (benchmarks/field_bound.py, docs/field_bound.json "wind_aware_table"). Entries: (upper bound of the
+# bin [m/s], circle); the last bin is open.
+WIND_TABLES: dict[tuple[str, int], tuple[tuple[float, Circle], ...]] = {
+    ("field", 10): ((2.0, Circle(12.0, 5.0, 6.0)), (4.0, Circle(10.0, 5.0, 3.0)), (math.inf, Circle(1.0, 0.0, 0.0))),
+    ("field", 20): ((4.0, Circle(14.0, 6.0, 6.0)), (math.inf, Circle(1.0, 0.0, 3.0))),
+}
+
+
+class WindAwareOrbit:
+    """The orbit whose circle is looked up from the autopilot's wind estimate (observable): the
+    best uninformed heuristic that reads the wind, and the field models' demonstrator
+    (``--warm-start orbit-wind``). Without a wind estimate it flies the first bin's circle."""
+
+    name = "orbit-wind"
+
+    def __init__(self, params: SystemParams, table: tuple[tuple[float, Circle], ...] | None = None) -> None:
+        table = table if table is not None else WIND_TABLES.get((params.name, params.led.n_leds))
+        if not table:
+            raise ValueError(f"no wind-aware orbit table for profile {params.name!r}, N={params.led.n_leds}")
+        self.params, self.table = params, tuple(table)
+        self._allocs = [ResidualAllocator(params, full_action(c, params), name=self.name) for _, c in self.table]
+
+    def reset(self, seed: int | None = None) -> None:
+        """Stateless."""
+
+    def circle_index(self, wind_m_s: np.ndarray | None) -> int:
+        speed = 0.0 if wind_m_s is None else float(np.hypot(*np.asarray(wind_m_s, float)[:2]))
+        for i, (upper, _c) in enumerate(self.table):
+            if speed < upper:
+                return i
+        return len(self.table) - 1
+
+    def decide(self, observation: Observation) -> Allocation:
+        from dataclasses import replace
+
+        i = self.circle_index(observation.wind_estimate_m_s)
+        a = self._allocs[i].decide(observation)
+        return replace(a, action_raw=self._allocs[i].action.astype(np.float32))
 
 
 def orbit_grid(params: SystemParams, *, climbs: tuple[float, ...] = (0.0, 3.0, 6.0, 9.0),

@@ -68,8 +68,9 @@ class SACConfig:
                 raise ValueError(f"SACConfig.{name} must be >= 1, got {getattr(self, name)!r}")
         if self.updates_per_step < 0 or self.learning_starts < 0 or self.actor_delay < 0 or self.bc_weight < 0:
             raise ValueError("SACConfig.updates_per_step, learning_starts and actor_delay must be >= 0")
-        if self.warm_start not in ("none", "orbit", "greedy"):
-            raise ValueError(f"SACConfig.warm_start must be 'none', 'orbit' or 'greedy', got {self.warm_start!r}")
+        if self.warm_start not in ("none", "orbit", "greedy", "orbit-wind"):
+            raise ValueError("SACConfig.warm_start must be 'none', 'orbit', 'greedy' or 'orbit-wind', "
+                             f"got {self.warm_start!r}")
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)

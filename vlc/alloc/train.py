@@ -68,8 +68,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "field profile) or all parameters (maml, the physical models')")
     p.add_argument("--inner-steps", type=int, default=None, help="meta-sac cavia: inner steps k (default 5)")
     p.add_argument("--context-dim", type=int, default=None, help="meta-sac cavia: context size (default 8)")
-    p.add_argument("--warm-start", choices=("orbit", "greedy", "none"), default=None,
-                   help="demonstrator the actor is cloned from before RL (default: orbit; smoke: none)")
+    p.add_argument("--warm-start", choices=("orbit", "greedy", "orbit-wind", "none"), default=None,
+                   help="demonstrator the actor is cloned from before RL (default: orbit, on the field profile "
+                        "orbit-wind, the circle looked up from the wind estimate; smoke: none)")
     p.add_argument("--bc-weight", type=float, default=None,
                    help="trust region around the warm-start clone in the actor loss (default 4.0; 0: none)")
     p.add_argument("--actor-lr", type=float, default=None,
@@ -118,7 +119,8 @@ def _configs(args: argparse.Namespace) -> tuple[Any, int, int, int]:
         steps, every, n_eval = 20_000, 10_000, 8
     else:
         # warm start from the orbit demonstrator, wider networks, critic-only updates first
-        common = {"action_mode": mode, "hidden": (128, 128), "warm_start": args.warm_start or "orbit",
+        default_demo = "orbit-wind" if args.profile == "field" else "orbit"
+        common = {"action_mode": mode, "hidden": (128, 128), "warm_start": args.warm_start or default_demo,
                   "actor_delay": 800 if args.algo == "sac" else 300, "learning_starts": 2_048, "actor_lr": 3e-5,
                   "bc_weight": 4.0 if args.bc_weight is None else args.bc_weight,
                   "updates_per_step": 8 if args.algo == "sac" else 2}  # a meta-update is 8 tasks x 64 samples

@@ -31,7 +31,7 @@ from vlc.env import BatchedUavVlcEnv, EnvConstants, sample_tasks
 from vlc.env.orbit import ORBIT_DIMS
 from vlc.params import SystemParams
 
-DEMONSTRATORS = ("orbit", "greedy")
+DEMONSTRATORS = ("orbit", "greedy", "orbit-wind")
 SCORE = 0.8  # LED score of a glowing LED (-SCORE: dark); only the ranking matters
 MARGIN_RAW = -0.7  # structured action: SINR margin 10^((a + 1) / 2) = 1.41 (1.5 dB) over R_min's
 COMMON_MARGIN_RAW = -0.95  # common-beam action: inside the 0 dB floor (vlc.env.beam.margin_factor)
@@ -44,6 +44,10 @@ def make_demonstrator(name: str, params: SystemParams) -> Any:
         return OrbitAllocator(params)
     if name == "greedy":
         return GreedyAllocator(params)
+    if name == "orbit-wind":  # the circle looked up from the wind estimate (vlc/alloc/orbit_search.py)
+        from vlc.alloc.orbit_search import WindAwareOrbit
+
+        return WindAwareOrbit(params)
     raise ValueError(f"unknown demonstrator {name!r}; choose one of {', '.join(DEMONSTRATORS)}")
 
 
@@ -56,7 +60,10 @@ def raw_action(a: Allocation, c: EnvConstants, action_mode: str) -> np.ndarray:
     demonstrator's allocation; its LED mask must be greedy's, as greedy's and the orbit's are)."""
     vmax = c.params.flight.v_max_m_s
     scores = np.where(np.asarray(a.led_mask, bool), SCORE, -SCORE)
-    if action_mode == "orbit-residual":  # the orbit demonstrator in its own terms: zero residual
+    if action_mode == "orbit-residual":  # the orbit demonstrator in its own terms: its residual (the
+        # orbit's own circle: zero; a demonstrator that flies other circles says which in action_raw)
+        if a.action_raw is not None:
+            return np.asarray(a.action_raw, dtype=np.float32)
         return np.zeros(c.n_leds + ORBIT_DIMS + c.n_users, dtype=np.float32)
     if action_mode == "common-beam":  # residuals on greedy's votes: 0 keeps greedy's LEDs
         scores = np.zeros(c.n_leds)
