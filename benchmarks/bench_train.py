@@ -588,8 +588,9 @@ def models_readme(args: argparse.Namespace) -> None:
             ev = info.get("eval") or {}
             sel = f"{ev.get('env_steps', 0)}"
             mark = " (default)" if f == best[1] else ""
+            cpu = f"{info['cpu_s']:.0f}" if info.get("cpu_s") is not None else "-"
             rows.append(f"| `{f.with_suffix('.pt').name}`{mark} | `{info['command']}` | {seed} | {info['env_steps']} | "
-                        f"{info['updates']} | {info['wall_s']:.0f} | {sel} | {ev.get('return', float('nan')):.2f} | "
+                        f"{info['updates']} | {info['wall_s']:.0f} | {cpu} | {sel} | {ev.get('return', float('nan')):.2f} | "
                         f"{ev.get('feasible', float('nan')):.3f} | {ev.get('power_w', float('nan')):.1f} | "
                         f"{ev.get('ee', float('nan')):.4f} |")
     total = sum(info["wall_s"] for runs in groups.values() for _s, _f, info in runs)
@@ -609,9 +610,14 @@ def models_readme(args: argparse.Namespace) -> None:
         "slot-step and update counts of runs with the same command differ: the budget is wall time,",
         "not work. Wall times add",
         f"up to {total / 60:.0f} minutes for all the files here ({total / 120:.0f} minutes with two at a time).", "",
-        "| file | command | seed | slot-steps | updates | wall [s] | selected at | held-out return | feasible | "
-        "P_tot [W] | EE [bit/J/Hz] |",
-        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|", *rows, "",
+        "The field profile's runs (`--profile field`, docs/field.md) stop at their `--cpu-limit` of this",
+        "process's CPU time instead (one core; warm start and evaluations included: the CPU column), since",
+        "a shared machine's wall time overstates the work; they use the `orbit-residual` action and the",
+        "wind-aware orbit as demonstrator, and their Meta-SAC is the context inner loop (vlc/alloc/cavia.py),",
+        "whose held-out numbers are those of the second sortie, after k = 5 context steps on the first.", "",
+        "| file | command | seed | slot-steps | updates | wall [s] | CPU [s] | selected at | held-out return | "
+        "feasible | P_tot [W] | EE [bit/J/Hz] |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|", *rows, "",
         "Held-out evaluation: the deterministic policy on 32 tasks of a seed stream no training run",
         "draws (`vlc.alloc.train.heldout_tasks`), one mission each, slot means. The policy file is the",
         "snapshot with the best return on separate validation tasks (`vlc.alloc.train.validation_tasks`),",

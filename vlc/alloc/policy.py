@@ -54,7 +54,7 @@ POLICY_FORMAT = "uav-vlc-policy"
 POLICY_VERSION = 1
 MODELS_DIR = Path(__file__).resolve().parents[1] / "models"  # package data: vlc/models
 LEARNED = ("meta-sac", "sac")
-BUILTIN = ("greedy", "orbit", "random", "oracle")
+BUILTIN = ("greedy", "orbit", "orbit-wind", "random", "oracle")
 _warned_params: set[tuple[str, str]] = set()
 
 
@@ -402,6 +402,12 @@ def load_allocator(spec: str, params: SystemParams, *, seed: int = 0,
     if spec == "random":
         from vlc.alloc.baselines import RandomAllocator
         return RandomAllocator(params, seed=seed)
+    if spec == "orbit-wind":  # the circle looked up from the wind estimate (field profile)
+        from vlc.alloc.orbit_search import WindAwareOrbit
+        try:
+            return WindAwareOrbit(params)
+        except ValueError as exc:
+            raise PolicyError(str(exc)) from None
     if spec == "oracle":
         from vlc.alloc.oracle import OracleAllocator
         return OracleAllocator(params)

@@ -43,7 +43,7 @@ from vlc.params import PROFILES, SystemParams, profile
 log = logging.getLogger(__name__)
 
 EVAL_STREAM = 0x6576616C  # "eval": the held-out task stream, distinct from training seeds
-POLICY_NAMES = ("greedy", "orbit", "orbit-fit", "random", "oracle", "meta-sac", "sac", "ppo")
+POLICY_NAMES = ("greedy", "orbit", "orbit-wind", "orbit-fit", "random", "oracle", "meta-sac", "sac", "ppo")
 STATEFUL = ("random", "oracle")
 
 HOME_TOL_M = 0.5  # a mission "ends at home" within this distance (the env's return is exact)
@@ -106,6 +106,13 @@ def make_allocator(spec: str, params: SystemParams, *, seed: int = 0,
         from vlc.alloc.baselines import OrbitAllocator
 
         return OrbitAllocator(params)
+    if spec == "orbit-wind":  # the circle looked up from the wind estimate (field profile)
+        from vlc.alloc.orbit_search import WindAwareOrbit
+
+        try:
+            return WindAwareOrbit(params)
+        except ValueError as exc:
+            raise EvaluationError(str(exc)) from None
     if spec == "orbit-fit":
         raise EvaluationError("orbit-fit adapts between sorties: use it with --adapt K")
     if spec == "oracle":
