@@ -341,3 +341,32 @@ def test_lock_step_gives_the_same_records_in_field_conditions(tmp_path) -> None:
     assert len(runs[0][0]) == 5 and runs[0][0][0]["p_battery_w"] is not None
     assert runs[0][0] == runs[1][0]
     assert runs[0][1] == runs[1][1]
+
+
+async def test_a_missing_battery_stream_leaves_the_slots_unmeasured_and_the_flight_flies(tmp_path) -> None:
+    """An autopilot without a current sensor (ArduPilot BATT_MONITOR voltage-only): no
+    BATTERY_STATUS reaches the companion, SYS_STATUS says current -1 (unknown). Every slot says
+    ``no_samples``, nothing is made up, the mission flies and lands as usual."""
+    from . import test_hostile
+    from .hostile import HostileProxy
+
+    class NoCurrent(HostileProxy):
+        def _from_mock(self, data, addr):
+            frames = mavlink2.MAVLink(None).parse_buffer(bytearray(data)) or []
+            if any(m.get_type() == "BATTERY_STATUS" for m in frames):
+                return  # one frame a datagram from the mock: dropped whole
+            st = [m for m in frames if m.get_type() == "SYS_STATUS"]
+            if st and self.companion is not None:
+                m = st[0]
+                m.current_battery = -1
+                self._down.sendto(bytes(m.pack(self._plain)), self.companion)
+                return
+            super()._from_mock(data, addr)
+
+    proxy = NoCurrent((), 0)
+    result, comp, _ = await test_hostile._fly(tmp_path, flavor="px4", slots=3, proxy=proxy, lockstep=True)
+    assert result.ok, result.summary.get("abort_reason")
+    assert [r["p_battery_reason"] for r in comp.slot_records] == ["no_samples"] * 3
+    assert all(r["p_battery_w"] is None and r["p_prop_measured_w"] is None for r in comp.slot_records)
+    s = result.summary
+    assert s["p_battery_slots"] == 0 and s["battery_telemetry"] == {"accepted": 0, "rejected": {}}
