@@ -155,11 +155,18 @@ class ContextAgent:
         return phi if create_graph else phi.detach()
 
     def actor_loss(self, obs: torch.Tensor, phi: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """SAC's actor loss at context phi; the trust region is the warm-start clone at phi = 0
+        (the demonstrator, whatever the context: adaptation moves within it)."""
         x = self.cat(obs, phi)
         a, logp, mean = self.sac.actor(x)
         q1, q2 = self.sac.critic(x, a)
         qmin = torch.minimum(q1, q2)
-        return (self.sac.alpha * logp - qmin).mean() / self.sac.q_scale(qmin) + self.sac.bc_penalty(x, mean), logp
+        bc = torch.zeros(())
+        if self.sac.reference is not None and self.cfg.bc_weight > 0:
+            with torch.no_grad():
+                ref = self.sac.reference.act_mean(self.cat(obs, torch.zeros_like(phi)))
+            bc = self.cfg.bc_weight * ((mean - ref) ** 2).sum(-1).mean()
+        return (self.sac.alpha * logp - qmin).mean() / self.sac.q_scale(qmin) + bc, logp
 
     def update(self, sup: Batch, qry: Batch, actor: bool = True) -> dict[str, float]:
         """One meta-update from support and query batches of T tasks ([T, B, *])."""

@@ -173,3 +173,23 @@ def test_ctrl_c_leaves_a_usable_checkpoint(tmp_path, params, monkeypatch):
     assert np.all(np.isfinite(alloc.precoder_a))
     monkeypatch.setattr(SACTrainer, "iteration", orig)
     assert run(_args(tmp_path, "--steps", "2000", "--resume")) == 0
+
+
+def test_field_meta_sac_cli_trains_the_context_loop_and_adapts(tmp_path):
+    """The smoke preset on the field profile: Meta-SAC is the context inner loop, the file
+    carries phi = 0 and the adaptation state, and `evaluate --adapt` flies it (CI-sized)."""
+    from vlc.experiments.evaluate import evaluate
+
+    p = argparse.ArgumentParser()
+    add_arguments(p)
+    args = p.parse_args(["--algo", "meta-sac", "--profile", "field", "--preset", "smoke", "--steps", "1100",
+                         "--eval-every", "1100", "--eval-tasks", "2", "--out", str(tmp_path / "m.pt"),
+                         "--checkpoint", str(tmp_path / "ck.pt"), "--no-tensorboard", "--no-progress"])
+    assert run(args) == 0
+    field = profile("field")
+    pol = load_policy(tmp_path / "m.npz", field)
+    assert pol.action_mode == "orbit-residual" and pol.context is not None and not pol.context.any()
+    info = json.loads((tmp_path / "m.json").read_text())["info"]
+    assert info["updates"] > 0 and info["cpu_s"] > 0  # a task generation completed and meta-updates ran
+    res = evaluate(str(tmp_path / "m.pt"), field, 2, 0, adapt=2)
+    assert res.extra["adapt"]["k"] == 2 and len(res.per_task["p_tot"]) == 2
