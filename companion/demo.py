@@ -177,6 +177,9 @@ async def run_demo(args: argparse.Namespace) -> tuple[int, dict[str, Any]]:
         "mission": {"profile": args.profile, "n_leds": args.leds, "n_users": args.users,
                     "n_slots": args.slots, "policy": args.policy, "seed": args.seed, "auto_arm": True},
     }
+    if args.config is None and (args.profile == "field" or getattr(args, "field_seed", None) is not None):
+        from companion.landing import FIELD_HOME_TOLERANCE_M
+        overrides["mission"]["home_tolerance_m"] = FIELD_HOME_TOLERANCE_M  # LAND in the gusts
     cfg = cfgmod.load(args.config, overrides)
     params = build_params(cfg)
     t_start = time.monotonic()

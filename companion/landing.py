@@ -34,6 +34,14 @@ log = logging.getLogger(__name__)
 #: height of the landing approach [m]: descend in our mode to here, then the autopilot's LAND
 APPROACH_ALT_M = 2.5
 
+#: ``mission.home_tolerance_m`` when the field conditions are flown (``uav-vlc demo --profile
+#: field`` / ``--field-seed``): the autopilot's LAND holds its point with its own position
+#: controller (PX4 lands where LAND found it), so the touch-down error is that controller's
+#: gust response. Its 99th percentile at the envelope's worst corner (steady 10 m/s, Dryden
+#: gusts, S_FP 0.12 m^2, no payload, PX4's default gains) is 2.6 m; 1 m holds only in calm
+#: air (tests/companion/test_landing_tolerance.py derives it).
+FIELD_HOME_TOLERANCE_M = 2.7
+
 
 async def return_home(c: Companion) -> Outcome:
     """Glide from where the reference is to the home hover point, settle there."""

@@ -143,6 +143,7 @@ class ArduCopter(Personality):
     modes = MODES
     initial_mode = "STABILIZE"
     land_mode = "LAND"
+    land_keeps_position_controller = True  # ModeLand::init
     rtl_mode = "RTL"
     params = PARAMS
     deploy_params: ClassVar[Mapping[str, float]] = DEPLOY_PARAMS

@@ -52,8 +52,19 @@ class Flight:
         self.takeoff_xy = (p[0], p[1])
 
     def on_mode_set(self) -> None:
-        """A new mode starts from a hold at the current position; a return climbs first."""
+        """A new mode starts from a hold at the current position; a return climbs first.
+
+        LAND's point: PX4 the vehicle's position when it starts (``MissionBlock::set_land_item``:
+        "use current position"); ArduCopter keeps a running position controller and lands at
+        its desired position (``ModeLand::init``: ``NE_init_controller()`` only when
+        ``!pos_control->NE_is_active()``), e.g. where GUIDED was told to be."""
         ap = self.ap
+        v = ap.vehicle
+        keep = (ap.mode.behaviour is Behaviour.LAND and ap.personality.land_keeps_position_controller
+                and v.cmd.active and not v.on_ground)
+        if keep:
+            self.hold_pos = (v.cmd.pos[0], v.cmd.pos[1], v.pos_m[2])
+            return
         self.hold_pos = ap.position_ned_m
         self.restart_controller()
         if ap.mode.behaviour is Behaviour.RTL:
@@ -97,9 +108,7 @@ class Flight:
             ap.personality.external_target(tgt)
         elif b is Behaviour.LAND:
             hx, hy, _ = self.hold()
-            speed = ap.personality.land_speed()
-            tgt.vel_m_s = (0.4 * (hx - v.pos_m[0]), 0.4 * (hy - v.pos_m[1]), speed)
-            tgt.descent_m_s = speed
+            self._land_target(tgt, hx, hy)
         elif b is Behaviour.RTL:
             self._rtl_target(tgt)
         return tgt
@@ -127,10 +136,21 @@ class Flight:
             if math.hypot(v.pos_m[0], v.pos_m[1]) < 0.5 and math.hypot(v.vel_m_s[0], v.vel_m_s[1]) < 0.3:
                 self.rtl_phase = "land"
         if self.rtl_phase == "land":
-            speed = self.ap.personality.land_speed()
-            tgt.pos_m = None
-            tgt.vel_m_s = (-0.4 * v.pos_m[0], -0.4 * v.pos_m[1], speed)
-            tgt.descent_m_s = speed
+            self._land_target(tgt, 0.0, 0.0)
+
+    def _land_target(self, tgt: Target, north_m: float, east_m: float) -> None:
+        """Descend at the landing speed holding the landing point with the whole position
+        controller: position P, velocity PI whose integrator holds the wind. ArduCopter
+        ``Mode::land_run_horizontal_control`` (mode.cpp): ``input_vel_accel_NE(0, 0)`` (the
+        desired position stays put once its velocity is shaped to zero) then
+        ``update_NE_controller()``; RTL's land phase the same (``ModeRTL::land_run``). PX4
+        ``FlightTaskAuto::_prepareLandSetpoints``: ``_position_setpoint = _land_position``
+        (x, y, NAN), ``_velocity_setpoint(2)`` the landing speed, into PositionControl; RTL
+        lands at home the same way."""
+        speed = self.ap.personality.land_speed()
+        tgt.pos_m = (north_m, east_m, math.nan)
+        tgt.vel_m_s = (0.0, 0.0, speed)
+        tgt.descent_m_s = speed
 
     # ------------------------------------------------------------------ after physics
     def after_physics(self, t: float) -> None:

@@ -51,6 +51,9 @@ class Personality(ABC):
     modes: ClassVar[tuple[Mode, ...]]
     initial_mode: ClassVar[str]
     land_mode: ClassVar[str]
+    #: LAND keeps a running horizontal position controller and its target (ArduCopter) or
+    #: starts from the vehicle's position (PX4); see ``Flight.on_mode_set``
+    land_keeps_position_controller: ClassVar[bool] = False
     rtl_mode: ClassVar[str]
     params: ClassVar[tuple[ParamSpec, ...]]
     params_bytewise: ClassVar[bool] = False  # PARAM_VALUE integer encoding (else C cast)

@@ -73,7 +73,10 @@ class Target:
     """What the controller tracks this step (NED). None fields are not controlled.
 
     pos_m: position [3] m; vel_m_s: velocity [3] m/s (feed-forward with a position);
-    acc_m_s2: acceleration feed-forward [3]; yaw_rad / yaw_rate_rad_s.
+    a NaN down component holds the horizontal position and flies ``vel_m_s[2]`` vertically
+    (PX4's convention, ``FlightTaskAuto::_prepareLandSetpoints``: "the last element of the
+    land position has to stay NAN"); acc_m_s2: acceleration feed-forward [3];
+    yaw_rad / yaw_rate_rad_s.
     Speed/acceleration limits of the command model and the cascade gains (``gains``) come
     from the autopilot parameters; the airframe's own limits are :class:`VehicleLimits`.
     """
@@ -251,13 +254,19 @@ class PointMass:
             cm.reset(p, v, [0.0, 0.0, 0.0])
         cp, cv, ca = cm.pos, cm.vel, cm.acc
         hold_pos = pos_t is not None or target.vel_m_s is not None
+        vel_z = pos_t is not None and math.isnan(pos_t[2])  # horizontal position, vertical velocity
         if g.shaped:
             cm.advance(dt)
             if pos_t is not None:
                 ax, ay = shape_pos_vel_accel_2d(pos_t[0], pos_t[1], vel_t[0], vel_t[1], acc_t[0], acc_t[1], cp[0],
                                                 cp[1], cv[0], cv[1], ca[0], ca[1], v_xy_max, a_xy, g.jerk_xy_m_s3, dt)
-                az = shape_pos_vel_accel_1d(pos_t[2], vel_t[2], acc_t[2], cp[2], cv[2], ca[2],
-                                            v_up if pos_t[2] < cp[2] else v_dn, a_z, g.jerk_z_m_s3, dt)
+                if vel_z:
+                    az = shape_vel_accel_1d(max(-v_up, min(v_dn, vel_t[2])), acc_t[2], cv[2], ca[2], a_z,
+                                            g.jerk_z_m_s3, dt)
+                    cm.pos[2] = p[2]
+                else:
+                    az = shape_pos_vel_accel_1d(pos_t[2], vel_t[2], acc_t[2], cp[2], cv[2], ca[2],
+                                                v_up if pos_t[2] < cp[2] else v_dn, a_z, g.jerk_z_m_s3, dt)
             elif target.vel_m_s is not None:
                 ax, ay = shape_vel_accel_2d(vel_t[0], vel_t[1], acc_t[0], acc_t[1], cv[0], cv[1], ca[0], ca[1],
                                             a_xy, g.jerk_xy_m_s3, dt)
@@ -271,6 +280,8 @@ class PointMass:
             pd, vd, ad = cm.pos, cm.vel, cm.acc
         else:  # straight to the cascade (PX4 OFFBOARD)
             pd = list(pos_t) if pos_t is not None else list(p)
+            if vel_z:
+                pd[2] = p[2]
             vd, ad = list(vel_t), list(acc_t)
             cm.pos, cm.vel, cm.acc = pd, vd, ad
         # velocity reference: desired velocity + position correction
@@ -281,7 +292,8 @@ class PointMass:
             if e > 1e-12:
                 c = sqrt_controller(e, g.pos_xy_p, a_xy if g.pos_sqrt else 0.0, dt) / e
                 rx, ry = rx + ex * c, ry + ey * c
-            rz += sqrt_controller(pd[2] - p[2], g.pos_z_p, a_z if g.pos_sqrt else 0.0, dt)
+            if not vel_z:
+                rz += sqrt_controller(pd[2] - p[2], g.pos_z_p, a_z if g.pos_sqrt else 0.0, dt)
         if g.limit_total_vel:
             h = math.hypot(rx, ry)
             if h > v_xy_max:

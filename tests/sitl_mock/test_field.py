@@ -302,3 +302,28 @@ def test_pymavlink_reads_the_field_wind_and_battery_of_the_mock_process(udp_port
     finally:
         conn.close()
         assert stop_mock(proc) == 0
+
+
+@pytest.mark.parametrize("flavor", ["px4", "ardupilot"])
+async def test_land_holds_its_point_against_a_gust_with_the_whole_position_controller(flavor: str) -> None:
+    # LAND keeps the horizontal position with the position P and the velocity PI (ArduCopter
+    # Mode::land_run_horizontal_control; PX4 FlightTaskAuto::_prepareLandSetpoints), so a
+    # gust at the start of the descent drifts it exactly as it drifts a hover (the linear
+    # cascade of the gust test) until touch-down, and the wind's integrator brings it back.
+    mock, c = await airborne(flavor)
+    assert c.command(mavlink.MAV_CMD_NAV_LAND, 0, 0, 0, math.nan, math.nan, math.nan, math.nan).result \
+        == mavlink.MAV_RESULT_ACCEPTED
+    start = mock.position_ned_m
+    mock.faults.wind_ned_m_s = (0.0, 4.0, 0.0)
+    east = []
+    while not mock.vehicle.on_ground:
+        mock.step(0.02)
+        east.append(mock.position_ned_m[1] - start[1])
+        assert len(east) < 40.0 / 0.02, "no touch-down within 40 s"
+    d = 0.3 * 4.0 + 0.5 * 1.225 * S_ZENG * 16.0 * G / 20.0
+    gains = (0.95, 1.8, 0.4) if flavor == "px4" else (1.0, 2.0, 1.0)
+    ref = linear_hold_response(*gains, 0.15, d, len(east) * 0.02, 0.02)
+    e = np.asarray(east)
+    assert e.max() == pytest.approx(ref.max(), rel=0.1)
+    assert e[-1] == pytest.approx(ref[len(e) - 1], abs=0.05)  # where it touched down
+    assert abs(mock.position_ned_m[0] - start[0]) < 0.05  # no drift along the other axis
