@@ -94,3 +94,16 @@ def test_reproduce_ray_without_ray_is_a_clear_error(tmp_path, capsys):
                "--profiles", "physical", "--no-progress"])
     assert rc == 2
     assert "pip install 'uav-vlc[ray]'" in capsys.readouterr().err
+
+
+def test_cli_field_profile_orbit_and_adapt_errors(capsys):
+    assert main(["evaluate", "--policy", "orbit", "--profile", "field", "--tasks", "2", "--json",
+                 "--no-progress"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["profile"] == "field" and out["n_tasks"] == 2 and 0.0 <= out["summary"]["feasible"]["mean"] <= 1.0
+    # --adapt needs something that adapts: a clear one-line error, no traceback
+    assert main(["evaluate", "--policy", "greedy", "--profile", "field", "--tasks", "1", "--adapt", "1",
+                 "--no-progress"]) == 2
+    assert "--adapt needs a learned policy or orbit-fit, got 'greedy'" in capsys.readouterr().err
+    assert main(["evaluate", "--policy", "orbit-fit", "--profile", "field", "--tasks", "1", "--no-progress"]) == 2
+    assert "use it with --adapt K" in capsys.readouterr().err
