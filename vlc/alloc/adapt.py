@@ -11,8 +11,10 @@ them, vlc/alloc/types.py ``Allocation.policy_input`` / ``action_raw``):
 - ``violation`` [9] (C1..C9, vlc/system.py) and ``feasible``.
 
 The reward is the MDP's (vlc/env/reward.py) of P_tot = p_prop_measured + p_led + p_cir:
-what the vehicle really drew, not the nominal model. The next observation is the next
-record's input; the last record of a sortie ends it.
+what the vehicle really drew, not the nominal model. The next observation is the next slot's
+input (paired by ``slot``); a transition into a fallback-decided or missing slot, or of a slot
+whose power was not measured (``p_prop_measured_w`` null), is dropped; the last slot ends the
+sortie.
 
 :func:`adapt_policy`: a Meta-SAC policy with a context (vlc/alloc/cavia.py) adapts its
 context by ``steps`` inner steps (the meta-trained rule); a policy without one (SAC, or the
@@ -50,31 +52,76 @@ def reward_np(p_tot_w: np.ndarray, violation: np.ndarray, feasible: np.ndarray, 
     return np.where(np.asarray(feasible, bool), fr, ir)
 
 
+def _measured_p_tot(r: Mapping[str, Any], where: str) -> float | None:
+    """P_tot of a record from the measured propulsion power; None when the slot was not
+    measured (``p_prop_measured_w`` null, or the companion marked it ``p_prop_source: "model"``)."""
+    if r["p_prop_measured_w"] is None or r.get("p_prop_source") == "model":
+        return None
+    try:
+        return float(r["p_prop_measured_w"]) + float(r["p_led_w"]) + float(r["p_cir_w"])
+    except (TypeError, ValueError):
+        raise AdaptError(f"{where}: non-finite or malformed values") from None
+
+
+def _policy_input(r: Mapping[str, Any] | None) -> np.ndarray | None:
+    """A record's policy input; None when there is no record or a fallback decided the slot."""
+    if r is None or r.get("policy_input") is None or r.get("action_raw") is None:
+        return None
+    return np.asarray(r["policy_input"], float)
+
+
 def transitions(sorties: Sequence[Sequence[Mapping[str, Any]]], c: EnvConstants, n_obs: int, n_act: int
                 ) -> tuple[np.ndarray, ...]:
-    """(obs [S, O], act [S, D], reward [S], next_obs [S, O], done [S]) of the sorties' records."""
+    """(obs [S, O], act [S, D], reward [S], next_obs [S, O], done [S]) of the sorties' records.
+
+    Records are paired by slot number (``slot``; the position in the sortie's list where a
+    record has none): slot l's next observation is slot l + 1's input. A transition whose next
+    slot a fallback decided (no policy input) or that is absent (a lost record) is dropped, as
+    is one whose power was not measured (its reward is unknown); the sortie's last slot ends it
+    (done, next observation its own)."""
     rows: list[tuple[np.ndarray, ...]] = []
     for si, sortie in enumerate(sorties):
-        recs = [r for r in sortie if r.get("policy_input") is not None and r.get("action_raw") is not None]
-        for i, r in enumerate(recs):
+        by_slot: dict[int, Mapping[str, Any]] = {}
+        for pos, r in enumerate(sortie):
+            try:
+                slot = int(r.get("slot", pos))
+            except (TypeError, ValueError):
+                raise AdaptError(f"sortie {si} record {pos}: bad slot {r.get('slot')!r}") from None
+            if slot in by_slot:
+                raise AdaptError(f"sortie {si}: slot {slot} recorded twice")
+            by_slot[slot] = r
+        if not by_slot:
+            continue
+        last_slot = max(by_slot)
+
+        for slot in sorted(by_slot):
+            r = by_slot[slot]
+            if r.get("policy_input") is None or r.get("action_raw") is None:
+                continue  # a fallback decided this slot
+            where = f"sortie {si} slot {slot}"
             missing = [k for k in RECORD_KEYS if k not in r]
             if missing:
-                raise AdaptError(f"sortie {si} slot record {i} lacks {missing[0]!r}")
+                raise AdaptError(f"{where} lacks {missing[0]!r}")
             x, a = np.asarray(r["policy_input"], float), np.asarray(r["action_raw"], float)
             if x.shape != (n_obs,) or a.shape != (n_act,):
-                raise AdaptError(f"sortie {si} slot record {i}: input {x.shape} / action {a.shape}, "
+                raise AdaptError(f"{where}: input {x.shape} / action {a.shape}, "
                                  f"the policy has ({n_obs},) / ({n_act},)")
             viol = np.asarray(r["violation"], float)
-            p_tot = float(r["p_prop_measured_w"]) + float(r["p_led_w"]) + float(r["p_cir_w"])
-            if viol.shape != (9,) or not (np.all(np.isfinite(viol)) and np.isfinite(p_tot)
+            p_tot = _measured_p_tot(r, where)
+            if viol.shape != (9,) or not (np.all(np.isfinite(viol)) and (p_tot is None or np.isfinite(p_tot))
                                           and np.all(np.isfinite(x)) and np.all(np.isfinite(a))):
-                raise AdaptError(f"sortie {si} slot record {i}: non-finite or malformed values")
-            last = i == len(recs) - 1
-            nxt = x if last else np.asarray(recs[i + 1]["policy_input"], float)
+                raise AdaptError(f"{where}: non-finite or malformed values")
+            last = slot == last_slot
+            nxt = x if last else _policy_input(by_slot.get(slot + 1))
+            if p_tot is None or nxt is None:
+                continue  # unmeasured power, or the next slot was not the policy's / is missing
+            if nxt.shape != (n_obs,) or not np.all(np.isfinite(nxt)):
+                raise AdaptError(f"sortie {si} slot {slot + 1}: non-finite or malformed values")
             rew = float(reward_np(np.array([p_tot]), viol[None], np.array([bool(r["feasible"])]), c)[0])
             rows.append((x, np.clip(a, -1.0, 1.0), np.array(rew), nxt, np.array(float(last))))
     if not rows:
-        raise AdaptError("no slot decided by the policy in these sorties: nothing to adapt on")
+        raise AdaptError("no measured slot decided by the policy (with its next slot) in these sorties: "
+                         "nothing to adapt on")
     return tuple(np.stack([r[j] for r in rows]) for j in range(5))
 
 
@@ -90,7 +137,7 @@ def context_agent(pol: Any) -> Any:
         raise PolicyError(f"{pol.meta.get('path', 'policy')}: no context adaptation state stored")
     rec = dict(pol.extra.get("cavia") or {})
     names = {f for f in CaviaConfig.__dataclass_fields__} - {"hidden", "action_mode", "context_dim"}
-    kw = {k: (tuple(v) if isinstance(v, list) else v) for k, v in rec.items() if k in names}
+    kw: dict[str, Any] = {k: (tuple(v) if isinstance(v, list) else v) for k, v in rec.items() if k in names}
     cfg = CaviaConfig(hidden=pol.hidden, action_mode=pol.action_mode, context_dim=len(pol.context), **kw)
     n_obs = int(pol.actor.trunk[0].in_features) - len(pol.context)
     agent = ContextAgent(n_obs, pol.actor.n_act, cfg)

@@ -276,7 +276,8 @@ class CaviaTrainer:
         self.gen = torch.Generator().manual_seed(self.seed + 1)
         self.store = _MissionStore(cfg.generations, cfg.n_tasks, cfg.task_missions, self.n_slots,
                                    self.n_obs, self.n_act)
-        self.warm_fn, self.warm_stats = warm, None if warm is not None else {}
+        self.warm_fn = warm
+        self.warm_stats: dict[str, float] | None = None if warm is not None else {}
         self.env_steps = self.updates = self.episodes = 0
         self.generation = 0  # index into the ring of the store
         self.mission = 0

@@ -137,7 +137,9 @@ class BatchedUavVlcEnv:
         the slot (the gusts change within it)."""
         if not self.c.has_field:
             return None
-        cond = self.tasks.conditions  # type: ignore[union-attr]
+        cond = None if self.tasks is None else self.tasks.conditions
+        if cond is None:
+            raise RuntimeError("field profile without per-task conditions: call reset() with field tasks first")
         tau = self.params.flight.slot_s
         t = (self.slot + (torch.arange(FIELD_SUBSTEPS, dtype=self.dtype) + 0.5) / FIELD_SUBSTEPS) * tau
         wind = cond.wind_at(t)  # [B, S, 2]

@@ -85,6 +85,25 @@ def test_records_give_transitions_and_bad_ones_a_clear_error(params, policy_file
         transitions([[{**r, "policy_input": None} for r in sortie]], pol.c, n_obs, pol.net.n_act)
 
 
+def test_transitions_pair_by_slot_across_fallbacks_lost_and_unmeasured_slots(params, policy_file, sortie):
+    """Slot l's next observation is slot l + 1's input (the MDP's), never a later slot's: a
+    transition into a fallback-decided slot (no policy input) or a lost record is dropped, and a
+    slot whose battery power was not measured (null) has no reward, so it is dropped too."""
+    pol = load_policy(policy_file, params)
+    n_obs = pol.net.n_obs - len(pol.context)
+    recs = [dict(r) for r in sortie]
+    recs[5]["policy_input"] = recs[5]["action_raw"] = None  # a fallback decided slot 5
+    recs[10]["p_prop_measured_w"] = None  # the battery did not measure slot 10
+    del recs[8]  # slot 8's record was lost
+    obs, _act, _rew, nxt, done = transitions([recs], pol.c, n_obs, pol.net.n_act)
+    dropped = {4, 5, 7, 8, 10}  # 4 -> 5 and 7 -> 8 have no next input; 5, 8 no own; 10 no reward
+    kept = [s for s in range(params.flight.n_slots) if s not in dropped]
+    full = {r["slot"]: r for r in sortie}
+    np.testing.assert_array_equal(obs, [full[s]["policy_input"] for s in kept])
+    np.testing.assert_array_equal(nxt[:-1], [full[s + 1]["policy_input"] for s in kept[:-1]])
+    assert done[-1] == 1.0 and done[:-1].sum() == 0
+
+
 def test_adapted_context_is_deterministic_and_flies_from_the_npz(tmp_path, params, policy_file, sortie):
     a = adapt_policy(policy_file, [sortie], steps=3, seed=5, params=params)
     b = adapt_policy(policy_file, [sortie], steps=3, seed=5, params=params)
