@@ -116,14 +116,15 @@ def load_sortie(folder: Path, ids: set[str], meta: dict[str, Any], policy: Path)
     s = Sortie(folder, head, slots, bad, _sha(j))
     s.decided = sum(1 for x in slots if x.get("policy_input") is not None and x.get("action_raw") is not None)
     if not s.decided:
-        raise AdaptError(f"{folder}: no transitions to learn from ({len(slots)} slots, none decided by the policy "
-                         f"itself: fallbacks or a rule-based allocator)")
+        why = (f"{bad} damaged line{'s' if bad != 1 else ''} skipped" if bad and not slots
+               else "none decided by the policy itself: fallbacks or a rule-based allocator")
+        raise AdaptError(f"{folder}: no transitions to learn from ({len(slots)} slots, {why})")
     if bad:
         s.notes.append(f"{folder}: {bad} corrupt line{'s' if bad != 1 else ''} of {FILE} skipped")
     unmeasured = sum(1 for x in slots if x.get("p_prop_measured_w") is None and x.get("policy_input") is not None)
     if unmeasured:
         s.notes.append(f"{folder}: {unmeasured} slot{'s' if unmeasured != 1 else ''} without measured power "
-                       f"(the model's propulsion stands in)")
+                       f"(left out of the adaptation: the model's power would hide what the vehicle drew)")
     return s
 
 
@@ -177,17 +178,10 @@ def adaptation_function() -> Any:
 
 
 def records_for_adaptation(s: Sortie) -> list[dict[str, Any]]:
-    """The sortie's slot lines as the adaptation function takes them: where the battery did
-    not measure a slot, the model's propulsion stands in for ``p_prop_measured_w`` (said, and
-    marked ``p_prop_source: "model"``); the others keep the measured one."""
-    out = []
-    for x in s.slots:
-        r = dict(x)
-        r["p_prop_source"] = "measured"
-        if r.get("p_prop_measured_w") is None and r.get("policy_input") is not None:
-            r["p_prop_measured_w"], r["p_prop_source"] = r.get("p_prop_w"), "model"
-        out.append(r)
-    return out
+    """The sortie's slot lines as the adaptation function takes them (contract section 4):
+    a slot the battery did not measure keeps ``p_prop_measured_w: null``, which the
+    adaptation drops (the model's power in its place would hide the hidden payload)."""
+    return [dict(x) for x in s.slots]
 
 
 def flight_params(head: dict[str, Any]) -> Any:

@@ -124,10 +124,22 @@ class TransitionJournal:
     def __init__(self, path: str | Path, head: dict[str, Any]) -> None:
         self.journal = Journal(path)
         self.path = self.journal.path
+        self.unwritable = 0
         self.journal.write(head)
 
     def write(self, rec: Any) -> None:
-        self.journal.write(slot_line(rec))
+        """Never raises: a slot whose line cannot be built (a policy that returned something
+        other than numbers) is left out of this journal, counted and said once; its record
+        stays in slots.jsonl."""
+        try:
+            line = slot_line(rec)
+        except (TypeError, ValueError, AttributeError, OverflowError) as exc:
+            self.unwritable += 1
+            if self.unwritable == 1:
+                log.warning("%s: slot %s left out (%s: %s)", self.path.name, getattr(rec, "slot", "?"),
+                            type(exc).__name__, str(exc)[:80])
+            return
+        self.journal.write(line)
 
     def close(self) -> None:
         self.journal.close()
@@ -172,6 +184,9 @@ def read_transitions(path: str | Path) -> tuple[dict[str, Any], list[dict[str, A
             if d.get("version") != VERSION:
                 raise TransitionError(f"{p}: transition journal version {d.get('version')!r}, this "
                                       f"code reads version {VERSION}")
+            problem = _head_problem(d)
+            if problem:
+                raise TransitionError(f"{p}: damaged header: {problem}")
             head = d
             continue
         if d.get("kind") != "slot" or not _slot_ok(d, head):
@@ -181,9 +196,34 @@ def read_transitions(path: str | Path) -> tuple[dict[str, Any], list[dict[str, A
     if head is None:
         raise TransitionError(f"{p}: no header line (empty or not a transition journal)")
     ordered = [slots[k] for k in sorted(slots)]
-    for a, b in zip(ordered, [*ordered[1:], None], strict=True):
+    for a, b in zip(ordered, [*ordered[1:], None], strict=False):
         a["next_policy_input"] = b["policy_input"] if b is not None and int(b["slot"]) == int(a["slot"]) + 1 else None
     return head, ordered, bad
+
+
+#: header integers and their bounds (a journal the companion wrote is far inside them)
+_HEAD_INTS = {"n_slots": 10**6, "n_leds": 10**4, "n_users": 10**3}
+#: a slot's power [W] is within what the battery meter accepts at all: 100 V x 400 A
+#: (``companion.battery``: frames above 100 V or 400 A are refused)
+MAX_POWER_W = 100.0 * 400.0
+
+
+def _head_problem(d: dict[str, Any]) -> str:
+    """Why a header cannot be used ("" if it can): each value named with what it should be."""
+    for key, top in _HEAD_INTS.items():
+        v = d.get(key)
+        if isinstance(v, bool) or not isinstance(v, int) or not 1 <= v <= top:
+            return f"{key} {v!r} (an integer in [1, {top}])"
+    for key in ("policy", "field_conditions"):
+        if d.get(key) is not None and not isinstance(d.get(key), dict):
+            return f"{key} {str(d.get(key))[:40]!r} (an object)"
+    if not isinstance(d.get("profile"), str):
+        return f"profile {str(d.get('profile'))[:40]!r} (a profile name)"
+    for key in ("slot_s", "avionics_power_w"):
+        v = d.get(key)
+        if v is not None and (isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) or v < 0):
+            return f"{key} {v!r} (a finite number >= 0)"
+    return ""
 
 
 def _finite_list(v: Any, n: int | None = None) -> bool:
@@ -193,9 +233,9 @@ def _finite_list(v: Any, n: int | None = None) -> bool:
 
 def _slot_ok(d: dict[str, Any], head: dict[str, Any]) -> bool:
     s = d.get("slot")
-    if isinstance(s, bool) or not isinstance(s, int) or not 0 <= s < int(head.get("n_slots", 10**6)):
+    if isinstance(s, bool) or not isinstance(s, int) or not 0 <= s < head["n_slots"]:
         return False
-    k = int(head.get("n_users", 0))
+    k = head["n_users"]
     for key in ("policy_input", "action_raw"):
         v = d.get(key)
         if v is not None and not (_finite_list(v) and len(v) > 0):
@@ -206,6 +246,7 @@ def _slot_ok(d: dict[str, Any], head: dict[str, Any]) -> bool:
         return False
     for key in ("p_battery_w", "p_prop_measured_w", "p_tot_measured_w", "p_led_w", "p_cir_w", "p_prop_w", "p_tot_w"):
         v = d.get(key)
-        if v is not None and (isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v)):
+        if v is not None and (isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v)
+                              or abs(v) > MAX_POWER_W):
             return False
     return d.get("feasible") is None or isinstance(d.get("feasible"), bool)

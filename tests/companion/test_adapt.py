@@ -95,6 +95,33 @@ def test_adapt_refuses_what_it_cannot_use_in_one_line(tmp_path, capsys, stand_in
     assert "no such file" in _err(capsys, ["adapt", str(good), "--policy", str(tmp_path / "none.pt"), "--out", q])
 
 
+def test_a_damaged_journal_is_refused_or_skipped_in_one_line_never_a_traceback(tmp_path, capsys, stand_in) -> None:
+    q = str(tmp_path / "q.pt")
+    d = _folder(tmp_path, "template")
+    lines = (d / "transitions.jsonl").read_text().splitlines()
+    head = json.loads(lines[0])
+    for i, (key, bad) in enumerate([("n_slots", "abc"), ("n_slots", None), ("n_slots", 10**30), ("n_slots", -1),
+                                    ("n_users", [4]), ("n_leds", 10.5), ("policy", "x"), ("profile", 3),
+                                    ("slot_s", float("inf"))]):
+        f = tmp_path / f"h{i}"
+        f.mkdir()
+        (f / "transitions.jsonl").write_text("\n".join([json.dumps({**head, key: bad}), *lines[1:]]) + "\n")
+        err = _err(capsys, ["adapt", str(f), "--policy", str(P_PT), "--out", q])
+        assert f"damaged header: {key} " in err, err
+    # slot lines with absurd values are skipped and counted; when nothing is left, one line says why
+    slots = [json.loads(x) for x in lines[1:]]
+    wild = [{**slots[0], "p_prop_measured_w": 1e300}, {**slots[1], "p_prop_measured_w": "x"},
+            {**slots[2], "violation": None, "feasible": "yes"}]
+    f = _folder(tmp_path, "wild", slots=wild)
+    assert "3 damaged lines skipped" in _err(capsys, ["adapt", str(f), "--policy", str(P_PT), "--out", q])
+    # an unmeasured slot is passed as measured-unknown (null), for the adaptation to leave out
+    f = _folder(tmp_path, "unmeasured", slots=[{**slots[0], "p_prop_measured_w": None}, *slots[1:]])
+    assert main(["adapt", str(f), "--policy", str(P_PT), "--out", q]) == 0
+    assert "1 slot without measured power (left out of the adaptation" in capsys.readouterr().out
+    (_, sorties, _), = stand_in.calls
+    assert sorties[0][0]["p_prop_measured_w"] is None and "p_prop_source" not in sorties[0][0]
+
+
 def test_adapt_skips_corrupt_lines_says_so_and_records_its_sources(tmp_path, capsys, stand_in) -> None:
     d = _folder(tmp_path, "s1", extra='{"kind": "slot", "slot": 3, "policy_in')  # torn by kill -9
     (tmp_path / "q.pt").write_text("old")

@@ -163,7 +163,8 @@ def _journal(tmp_path, lines):
     return p
 
 
-HEAD = {"kind": "header", "format": "uav-vlc-transitions", "version": 1, "n_slots": 5, "n_users": 2}
+HEAD = {"kind": "header", "format": "uav-vlc-transitions", "version": 1, "n_slots": 5, "n_users": 2, "n_leds": 4,
+        "profile": "field"}
 
 
 def _slot(k, obs=(0.1, 0.2), act=(0.5,)):
@@ -188,6 +189,34 @@ def test_transition_journal_reading_skips_and_counts_what_is_broken(tmp_path) ->
         read_transitions(_journal(tmp_path, [{**HEAD, "version": 9}]))
     with pytest.raises(TransitionError, match="cannot read"):
         read_transitions(tmp_path / "none.jsonl")
+
+
+def test_a_slot_the_journal_cannot_write_is_left_out_and_the_journal_goes_on(tmp_path) -> None:
+    from types import SimpleNamespace
+
+    from companion.transitions import TransitionJournal
+
+    def rec(k, policy_input):
+        return SimpleNamespace(slot=k, t_s=float(k), slots_left=3 - k, policy_input=policy_input, action_raw=[0.5],
+                               fallback=None, allocator="x", measured=dict, score=None, wind_estimate_m_s=None,
+                               kinematics=None, interrupted=False)
+
+    j = TransitionJournal(tmp_path / "transitions.jsonl", HEAD)
+    j.write(rec(0, [0.1, 0.2]))
+    j.write(rec(1, ["not a number"]))  # a policy that returned junk: no exception reaches the flight loop
+    j.write(rec(2, [0.3, 0.4]))
+    j.close()
+    _, slots, bad = read_transitions(tmp_path / "transitions.jsonl")
+    assert [s["slot"] for s in slots] == [0, 2] and bad == 0 and j.unwritable == 1 and not j.journal.error
+
+
+def test_transition_headers_with_wrong_values_are_named_in_one_line(tmp_path) -> None:
+    for key, bad in (("n_slots", "abc"), ("n_users", None), ("n_leds", 0), ("policy", [1]), ("profile", None)):
+        with pytest.raises(TransitionError, match=f"damaged header: {key} ") as e:
+            read_transitions(_journal(tmp_path, [{**HEAD, key: bad}, _slot(0)]))
+        assert "\n" not in str(e.value)
+    _, slots, bad = read_transitions(_journal(tmp_path, [HEAD, {**_slot(0), "p_battery_w": 1e300}]))
+    assert slots == [] and bad == 1  # beyond 100 V x 400 A, what the battery meter accepts at all
 
 
 def _zeng_w(v: float, weight_n: float) -> float:
