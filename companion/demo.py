@@ -173,14 +173,7 @@ async def run_demo(args: argparse.Namespace) -> tuple[int, dict[str, Any]]:
     for old in ("flight.tlog", "slots.jsonl", "events.jsonl", "slots.parquet", "summary.json", "transitions.jsonl",
                 "field.json"):
         (out / old).unlink(missing_ok=True)
-    overrides: dict[str, dict[str, Any]] = {
-        "mission": {"profile": args.profile, "n_leds": args.leds, "n_users": args.users,
-                    "n_slots": args.slots, "policy": args.policy, "seed": args.seed, "auto_arm": True},
-    }
-    if args.config is None and (args.profile == "field" or getattr(args, "field_seed", None) is not None):
-        from companion.landing import FIELD_HOME_TOLERANCE_M
-        overrides["mission"]["home_tolerance_m"] = FIELD_HOME_TOLERANCE_M  # LAND in the gusts
-    cfg = cfgmod.load(args.config, overrides)
+    cfg = cfgmod.load(args.config, config_overrides(args))
     params = build_params(cfg)
     t_start = time.monotonic()
     allocator, _ = load_policy(cfg.mission.policy, params)
@@ -229,6 +222,17 @@ async def run_demo(args: argparse.Namespace) -> tuple[int, dict[str, Any]]:
         plot_flight(out, comp.slot_records, tlog_track(out), params.comm.r_min_bit_s_hz)
     code = 0 if result.ok else 1
     return code, summary
+
+
+def config_overrides(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
+    """What the demo's options set in the companion's config; in the field conditions (and
+    without ``--config``) the home tolerance is ``landing.FIELD_HOME_TOLERANCE_M``."""
+    mission: dict[str, Any] = {"profile": args.profile, "n_leds": args.leds, "n_users": args.users,
+                               "n_slots": args.slots, "policy": args.policy, "seed": args.seed, "auto_arm": True}
+    if args.config is None and (args.profile == "field" or getattr(args, "field_seed", None) is not None):
+        from companion.landing import FIELD_HOME_TOLERANCE_M
+        mission["home_tolerance_m"] = FIELD_HOME_TOLERANCE_M  # the autopilot's LAND in the gusts
+    return {"mission": mission}
 
 
 def field_conditions(field_seed: int | None) -> Any:

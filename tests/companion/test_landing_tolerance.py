@@ -73,3 +73,23 @@ def test_the_field_home_tolerance_is_the_99th_percentile_of_land_in_the_envelope
     # calm air: the same cascade lands within centimetres (the 1 m default holds)
     calm = touchdown_errors(1e-6, 1.0, 0.3, 0.3, APPROACH_ALT_M / LAND_SPEED, n=200)
     assert float(calm.max()) < 0.01
+
+
+def test_the_demo_uses_it_in_the_field_conditions_only(tmp_path) -> None:
+    import argparse
+
+    from companion import config as cfgmod
+    from companion.demo import add_arguments, config_overrides
+
+    p = argparse.ArgumentParser()
+    add_arguments(p)
+
+    def tol(*argv: str) -> float:
+        args = p.parse_args(["--out", str(tmp_path / "o"), *argv])
+        return cfgmod.load(args.config, config_overrides(args)).mission.home_tolerance_m
+
+    assert tol("--profile", "field") == FIELD_HOME_TOLERANCE_M
+    assert tol("--field-seed", "3") == FIELD_HOME_TOLERANCE_M
+    assert tol() == 1.0 and tol("--profile", "paper") == 1.0  # calm air: the default
+    (tmp_path / "c.toml").write_text("[mission]\nhome_tolerance_m = 0.5\n")
+    assert tol("--profile", "field", "--config", str(tmp_path / "c.toml")) == 0.5  # the operator's own
