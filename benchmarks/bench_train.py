@@ -23,6 +23,7 @@ import datetime as dt
 import json
 import math
 import statistics
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -576,6 +577,9 @@ def models_readme(args: argparse.Namespace) -> None:
         if m is None or not f.with_suffix(".pt").is_file():
             continue
         info = json.loads(f.read_text())["info"]
+        if info.get("final") is False:  # a run stopped before its budget (killed): not a model
+            print(f"skipped {f.name}: its run did not finish", file=sys.stderr)
+            continue
         groups.setdefault(m.group(1), []).append((int(m.group(2)), f, info))
     rows = []
     for base, runs in sorted(groups.items()):
@@ -611,8 +615,8 @@ def models_readme(args: argparse.Namespace) -> None:
         "not work. Wall times add",
         f"up to {total / 60:.0f} minutes for all the files here ({total / 120:.0f} minutes with two at a time).", "",
         "The field profile's runs (`--profile field`, docs/field.md) stop at their `--cpu-limit` of this",
-        "process's CPU time instead (one core; warm start and evaluations included: the CPU column), since",
-        "a shared machine's wall time overstates the work; they use the `orbit-residual` action and the",
+        "process's CPU time instead (one core; warm start and evaluations included: the CPU column);",
+        "they use the `orbit-residual` action and the",
         "wind-aware orbit as demonstrator, and their Meta-SAC is the context inner loop (vlc/alloc/cavia.py),",
         "whose held-out numbers are those of the second sortie, after k = 5 context steps on the first.", "",
         "| file | command | seed | slot-steps | updates | wall [s] | CPU [s] | selected at | held-out return | "

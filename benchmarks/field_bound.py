@@ -13,8 +13,9 @@ splits the power robustly for the task's true CSI-error bound instead of the des
 All are then scored like `uav-vlc evaluate` (held-out tasks, the same CSI draws for every
 allocator). G = 1 - P_tot(informed) / P_tot(tuned orbit), paired over tasks.
 
-Usage: python benchmarks/field_bound.py [--leds 10 20] [--train-tasks 60] [--tasks 20] [--out docs]
-Writes docs/field_bound.md and docs/field_bound.json.
+Usage: python benchmarks/field_bound.py [--leds 10 20] [--train-tasks 60] [--tasks 20] [--task-seed 0] [--out docs]
+Writes docs/field_bound.md and docs/field_bound.json (``field_bound_seed<S>.*`` for a task seed S other
+than 0: `uav-vlc evaluate --seed S`'s tasks and CSI draws).
 """
 
 from __future__ import annotations
@@ -69,7 +70,7 @@ def run_n(n: int, args: argparse.Namespace) -> dict:  # type: ignore[type-arg]
     p = profile("field").with_(led={"n_leds": n})
     circles = orbit_grid(p, climbs=CLIMBS)
     train = tuning_tasks(p, args.train_tasks)
-    held = held_out_tasks(p, args.tasks, 0)
+    held = held_out_tasks(p, args.tasks, args.task_seed)
     t0 = time.perf_counter()
     tr = search(p, train, actions_for(p, circles, np.zeros(len(train))), seed=1)
     tuned = int(np.argmax(tr["return"].mean(0)))
@@ -84,7 +85,7 @@ def run_n(n: int, args: argparse.Namespace) -> dict:  # type: ignore[type-arg]
     search_s = time.perf_counter() - t0
 
     def score(allocs: list) -> dict:  # type: ignore[type-arg]
-        return evaluate_allocators(allocs, p, held, seed=0).per_task
+        return evaluate_allocators(allocs, p, held, seed=args.task_seed).per_task
 
     rows = {
         "greedy": score([GreedyAllocator(p)] * len(held)),
@@ -104,6 +105,7 @@ def run_n(n: int, args: argparse.Namespace) -> dict:  # type: ignore[type-arg]
                       "ratio_to_tuned": None if ratio is None else ratio.to_dict()}
     g = 1.0 - np.mean(rows["informed"]["p_tot"]) / np.mean(base["p_tot"])
     return {"n_leds": n, "circles": len(circles), "train_tasks": len(train), "tasks": len(held),
+            "task_seed": int(args.task_seed),
             "tuned": circles[tuned].label(), "tuned_circle": circles[tuned].__dict__,
             "wind_aware": {f"{WIND_BINS[b]:g}-{WIND_BINS[b + 1]:g} m/s": circles[i].label() for b, i in by_bin.items()},
             "wind_aware_table": [[u if math.isfinite(u) else None, c.__dict__] for u, c in table],
@@ -118,15 +120,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--leds", type=int, nargs="+", default=[10, 20])
     ap.add_argument("--train-tasks", type=int, default=60)
     ap.add_argument("--tasks", type=int, default=20)
+    ap.add_argument("--task-seed", type=int, default=0, help="held-out task stream (uav-vlc evaluate --seed)")
     ap.add_argument("--out", type=Path, default=ROOT / "docs")
     args = ap.parse_args(argv)
+    stem = "field_bound" if args.task_seed == 0 else f"field_bound_seed{args.task_seed}"
     when = f"{dt.datetime.now(dt.UTC):%Y-%m-%d %H:%M} UTC"
     out = {"command": "python benchmarks/field_bound.py " + " ".join(argv if argv is not None else sys.argv[1:]),
            "date": when, "results": [run_n(n, args) for n in args.leds]}
     lines = ["# Field profile: the bound before learning", "",
              f"Command: `{out['command']}`; {when}; 2-core x86_64 Linux.", "",
              "See docs/field.md for the conditions and the protocol. Intervals: 95 % bootstrap over the "
-             f"{args.tasks} held-out tasks (no training seed is involved; the ratio to the tuned orbit is paired).", ""]
+             f"{args.tasks} held-out tasks of task seed {args.task_seed} (no training seed is involved; the ratio to the tuned orbit is paired).", ""]
     for r in out["results"]:
         lines += [f"## N = {r['n_leds']}", "",
                   f"{r['circles']} circles on {r['train_tasks']} training tasks; tuned orbit: **{r['tuned']}**. "
@@ -140,8 +144,8 @@ def main(argv: list[str] | None = None) -> int:
                          f"{s['p_prop']:.1f} | {s['p_led']:.2f} | {ratio} |")
         lines += ["", f"**G = {100 * r['G']:.2f} %** (informed against the tuned orbit).", ""]
     args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "field_bound.json").write_text(json.dumps(out, indent=1))
-    (args.out / "field_bound.md").write_text("\n".join(lines) + "\n")
+    (args.out / f"{stem}.json").write_text(json.dumps(out, indent=1))
+    (args.out / f"{stem}.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0
 
