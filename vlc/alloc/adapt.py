@@ -67,7 +67,14 @@ def _policy_input(r: Mapping[str, Any] | None) -> np.ndarray | None:
     """A record's policy input; None when there is no record or a fallback decided the slot."""
     if r is None or r.get("policy_input") is None or r.get("action_raw") is None:
         return None
-    return np.asarray(r["policy_input"], float)
+    return _floats(r["policy_input"], f"slot {r.get('slot')}")
+
+
+def _floats(v: Any, where: str) -> np.ndarray:
+    try:
+        return np.asarray(v, float)
+    except (TypeError, ValueError):
+        raise AdaptError(f"{where}: non-finite or malformed values") from None
 
 
 def transitions(sorties: Sequence[Sequence[Mapping[str, Any]]], c: EnvConstants, n_obs: int, n_act: int
@@ -102,11 +109,11 @@ def transitions(sorties: Sequence[Sequence[Mapping[str, Any]]], c: EnvConstants,
             missing = [k for k in RECORD_KEYS if k not in r]
             if missing:
                 raise AdaptError(f"{where} lacks {missing[0]!r}")
-            x, a = np.asarray(r["policy_input"], float), np.asarray(r["action_raw"], float)
+            x, a = _floats(r["policy_input"], where), _floats(r["action_raw"], where)
             if x.shape != (n_obs,) or a.shape != (n_act,):
                 raise AdaptError(f"{where}: input {x.shape} / action {a.shape}, "
                                  f"the policy has ({n_obs},) / ({n_act},)")
-            viol = np.asarray(r["violation"], float)
+            viol = _floats(r["violation"], where)
             p_tot = _measured_p_tot(r, where)
             if viol.shape != (9,) or not (np.all(np.isfinite(viol)) and (p_tot is None or np.isfinite(p_tot))
                                           and np.all(np.isfinite(x)) and np.all(np.isfinite(a))):

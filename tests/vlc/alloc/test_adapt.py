@@ -81,6 +81,10 @@ def test_records_give_transitions_and_bad_ones_a_clear_error(params, policy_file
     bad[2]["p_led_w"] = float("nan")
     with pytest.raises(AdaptError, match="non-finite"):
         transitions([bad], pol.c, n_obs, pol.net.n_act)
+    bad = [dict(r) for r in sortie]
+    bad[2]["violation"] = ["x"] * 9  # a forged journal: a one-line AdaptError naming the slot
+    with pytest.raises(AdaptError, match="slot 2: non-finite or malformed"):
+        transitions([bad], pol.c, n_obs, pol.net.n_act)
     with pytest.raises(AdaptError, match="nothing to adapt on"):
         transitions([[{**r, "policy_input": None} for r in sortie]], pol.c, n_obs, pol.net.n_act)
 
