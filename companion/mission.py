@@ -28,6 +28,7 @@ import numpy as np
 
 from companion import landing
 from companion.autopilot import Autopilot, SetpointLimits
+from companion.battery import BatteryMeter, limits_for
 from companion.clock import Clock
 from companion.config import CompanionConfig
 from companion.errors import CompanionError
@@ -56,7 +57,11 @@ from companion.summary import flight_summary
 from companion.takeoff import enter_our_mode, take_off
 from companion.tasks import stop_tasks
 from companion.tlog import TlogWriter
+from companion.transitions import FILE as TRANSITIONS_FILE
+from companion.transitions import TransitionJournal
+from companion.transitions import flight_header as transition_header
 from companion.vehicle import VehicleState
+from companion.wind import WindEstimate
 
 __all__ = ["Companion", "FlightResult", "Phase", "Stage", "summarize"]
 
@@ -106,6 +111,10 @@ class Companion:
                                   target_component=cfg.link.target_component, clock=self.clock.now,
                                   auto_lock=False)  # start-up chooses (companion.startup)
         self.health = AutopilotHealth(self.state)
+        # what the battery really delivers and the autopilot's wind estimate (own listeners)
+        self.battery = BatteryMeter(self.clock.now, self.state.is_from_autopilot, limits=limits_for(params))
+        self.wind = WindEstimate(self.clock.now, self.state.is_from_autopilot)
+        self.transitions: TransitionJournal | None = None
         self.slots = SlotLoop(self)
         self.failsafes = Failsafes(self)
         self._stage_task: asyncio.Task[Outcome] | None = None
@@ -169,10 +178,13 @@ class Companion:
         self.link.add_listener(self.state.on_message)
         self.link.peer_gate = self.state.is_from_autopilot
         self.link.add_listener(self.health.on_message)
+        self.link.add_listener(self.battery.on_message)
+        self.link.add_listener(self.wind.on_message)
+        self.transitions = TransitionJournal(self.out / TRANSITIONS_FILE, transition_header(self))
         self.ap = Autopilot(self.link, self.state, self.clock, command_timeout_s=cfg.link.command_timeout_s,
                             command_retries=cfg.link.command_retries)
         self.ap.limits = SetpointLimits.from_flight(self.params.flight)
-        watch_logs([self.events_journal, self.slots_journal, tlog],
+        watch_logs([self.events_journal, self.slots_journal, self.transitions.journal, tlog],
                    lambda name, error: self.event("log_write_failed", file=name, error=error))
         guards = build_guards(cfg.safety, self.params.flight) if cfg.safety.guard else None
         self.stream = SetpointStream(self.ap, self.clock, cfg.mission.setpoint_rate_hz, guards)
@@ -344,15 +356,20 @@ class Companion:
 
         self.events_journal.close()
         self.slots_journal.close()
+        if self.transitions is not None:
+            self.transitions.close()
         final = FinalWrites()  # a full disk: one line, the journal stays, the summary says so
         final.run("slots.parquet", lambda: write_parquet(self.slot_records, self.out / "slots.parquet"))
         result.summary = flight_summary(self, result)
         if getattr(self, "ap", None) is not None:
             result.summary["rejections"] = io_summary(self.link, self.state, self.ap)
         tlog = self.link.tlog if getattr(self, "link", None) else None
+        tj = self.transitions.journal if self.transitions is not None else None
         result.summary["log_failures"] = {
-            **log_failures([self.events_journal, self.slots_journal, tlog]), **final.failures}
+            **log_failures([self.events_journal, self.slots_journal, tlog, tj]), **final.failures}
         # what each journal holds: "slots.jsonl holds 16 of 20 slot records: the disk is full"
         result.summary["logs"] = logs_report({"slots.jsonl": (self.slots_journal, None),
                                               "events.jsonl": (self.events_journal, None),
-                                              "flight.tlog": (tlog, None)})
+                                              "flight.tlog": (tlog, None), "transitions.jsonl": (tj, None)})
+        result.summary["battery_telemetry"] = self.battery.stats()
+        result.summary["wind_estimate"] = self.wind.stats()

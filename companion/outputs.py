@@ -194,7 +194,8 @@ def journal_entry(writer: Any, of: int | None = None) -> dict[str, Any]:
 
 
 #: what the records of each log are called in the console line
-_UNITS = {"slots.jsonl": "slot records", "events.jsonl": "events", "flight.tlog": "MAVLink packets"}
+_UNITS = {"slots.jsonl": "slot records", "events.jsonl": "events", "flight.tlog": "MAVLink packets",
+          "transitions.jsonl": "transitions"}
 
 
 def logs_report(journals: dict[str, tuple[Any, int | None]]) -> dict[str, dict[str, Any]]:

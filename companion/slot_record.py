@@ -40,6 +40,7 @@ class Kinematics:
     max_speed_m_s: float = float("nan")
     max_accel_m_s2: float = float("nan")
     in_box: bool = True
+    mean_vel_m_s: list[float] | None = None  # ENU mean of the reported velocity over the slot
 
 
 @dataclass
@@ -72,6 +73,33 @@ class SlotRecord:
     rejected_frames: int = 0  # frames refused at the link and telemetry checks so far (cumulative)
     plan_pos_m: np.ndarray | None = None  # the reference at the slot start (where the plan has the vehicle)
     plan_score: SlotScore | None = None  # the slot decided and scored there (SlotLoop.score_at_plan)
+    # measured at the end of the slot from the autopilot's battery telemetry
+    # (companion.battery.PowerReading; None: no meter)
+    power: Any = None
+    avionics_power_w: float = 0.0  # the constant load beside propulsion and LEDs (RotorParams)
+    wind_estimate_m_s: np.ndarray | None = None  # the autopilot's (east, north) estimate the policy saw
+    policy_input: np.ndarray | None = None  # the policy's input vector [O] (Allocation.policy_input)
+    action_raw: np.ndarray | None = None  # its raw action [D] (None: a fallback or a rule-based allocator)
+
+    def measured(self) -> dict[str, Any]:
+        """The slot's measured power: ``p_battery_w`` (mean V x I over the slot),
+        ``p_tot_measured_w`` (minus the avionics: LEDs, circuits and propulsion as measured)
+        and ``p_prop_measured_w`` (minus the model's LED and circuit power too); None where
+        the battery telemetry did not measure the slot (``p_battery_reason``)."""
+        r = self.power
+        pb = None if r is None else r.power_w
+        out: dict[str, Any] = {
+            "p_battery_w": pb, "p_battery_samples": 0 if r is None else r.samples,
+            "p_battery_source": "" if r is None else r.source,
+            "p_battery_coverage": 0.0 if r is None else round(float(r.coverage), 4),
+            "p_battery_reason": "no_meter" if r is None else r.reason,
+            "p_tot_measured_w": None, "p_prop_measured_w": None,
+        }
+        if pb is not None:
+            out["p_tot_measured_w"] = pb - self.avionics_power_w
+            if self.score is not None:
+                out["p_prop_measured_w"] = pb - self.avionics_power_w - self.score.p_led_w - self.score.p_cir_w
+        return out
 
     def row(self) -> dict[str, Any]:
         """The on-disk record (``slots.jsonl`` line / ``slots.parquet`` row)."""
@@ -101,6 +129,10 @@ class SlotRecord:
         if self.plan_score is not None:
             out["plan_sum_rate_bit_s_hz"] = self.plan_score.sum_rate_bit_s_hz
             out["plan_feasible"] = self.plan_score.feasible
+        out.update(self.measured())
+        we = self.wind_estimate_m_s
+        out["wind_est_east_m_s"] = None if we is None else float(we[0])
+        out["wind_est_north_m_s"] = None if we is None else float(we[1])
         return out
 
 
@@ -110,7 +142,8 @@ def kinematics(history: Any, t_a: float, t_b: float, box_min_m: Any, box_max_m: 
     reported velocity over >= 0.2 s."""
     samples = [s for s in history if t_a <= s.t_s <= t_b]
     if len(samples) < 2:
-        return Kinematics(tel_samples=len(samples))
+        return Kinematics(tel_samples=len(samples),
+                          mean_vel_m_s=[float(x) for x in samples[0].vel_m_s] if samples else None)
     t = np.array([s.t_s for s in samples])
     v = np.array([s.vel_m_s for s in samples])
     p = np.array([s.pos_m for s in samples])
@@ -125,7 +158,8 @@ def kinematics(history: Any, t_a: float, t_b: float, box_min_m: Any, box_max_m: 
         acc = max(acc, float(np.linalg.norm(v[j] - v[i]) / (t[j] - t[i])))
     lo, hi = np.asarray(box_min_m), np.asarray(box_max_m)
     in_box = bool(np.all(p >= lo - 1e-6) and np.all(p <= hi + 1e-6))
-    return Kinematics(tel_samples=len(samples), max_speed_m_s=speed, max_accel_m_s2=acc, in_box=in_box)
+    return Kinematics(tel_samples=len(samples), max_speed_m_s=speed, max_accel_m_s2=acc, in_box=in_box,
+                      mean_vel_m_s=[float(x) for x in v.mean(0)])
 
 
 #: the per-slot fields published on MQTT (``<prefix>/<sysid>/slot``); the first line is the
@@ -175,8 +209,13 @@ def summarize(slots: list[dict[str, Any]], events: list[dict[str, Any]], params:
     sr, pt, ee = col("sum_rate_bit_s_hz"), col("p_tot_w"), col("ee_bit_j_hz")
     feas = [bool(r["feasible"]) for r in slots if "feasible" in r]
     vs, acc = col("max_speed_m_s"), col("max_accel_m_s2")
+    pb, pm = col("p_battery_w"), col("p_tot_measured_w")
     out: dict[str, Any] = {
         "feasible_slot_fraction": float(np.mean(feas)) if feas else float("nan"),
+        # measured from the autopilot's battery telemetry over the slots it covered
+        "mean_p_battery_w": float(np.mean(pb)) if pb.size else float("nan"),
+        "mean_p_tot_measured_w": float(np.mean(pm)) if pm.size else float("nan"),
+        "p_battery_slots": int(pb.size),
         "mean_sum_rate_bit_s_hz": float(np.nanmean(sr)) if sr.size else float("nan"),
         "mean_power_w": float(np.nanmean(pt)) if pt.size else float("nan"),
         # EE of the mission: total bits per Hz over total energy (both summed over slots).

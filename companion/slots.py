@@ -101,6 +101,7 @@ class SlotLoop:
             rec.interrupted = await c.wait_mission_time(t_slot + self.slot_s - clock.now())
             rec.kinematics = kinematics(st.history, vt0, st.pos_time_s, c.params.flight.box_min_m,
                                         c.params.flight.box_max_m)
+            rec.power = c.battery.mean_power(t_slot, clock.now())  # what the battery delivered
             self.record(rec)
             slot += 1
             result.slots = slot
@@ -132,6 +133,7 @@ class SlotLoop:
         """observe -> decide -> plan -> command -> record."""
         c = self.c
         ch: SlotChannel = c.users.channel(slot, pos)                          # observe
+        wind = c.wind.estimate()
         t_next = t_slot + self.slot_s
         ref = c.stream.target_at(t_slot)  # where the plan (and the policy's MDP) puts the vehicle now
         plan_pos = np.asarray(ref.at(t_slot)[0], float) if ref is not None else None
@@ -141,9 +143,9 @@ class SlotLoop:
             # the MDP does (vlc/env/batched.py, FlightParams.actuation_delay_slots); the
             # LEDs and the CSI are this slot's.
             start_pos, start_vel, start_acc = self.plan_start(t_slot, t_next, pos, vel)
-            obs = observation(ch, start_pos, start_vel, slots_left - 1)
+            obs = observation(ch, start_pos, start_vel, slots_left - 1, wind)
         else:
-            obs = observation(ch, pos, vel, slots_left)
+            obs = observation(ch, pos, vel, slots_left, wind)
         alloc, decision_ms, fallback = await self.decider.decide(obs)        # decide
         traj, planner_ms, plan_status = None, float("nan"), "not_needed"
         if slots_left > 1:                                                    # plan
@@ -155,6 +157,9 @@ class SlotLoop:
         score = self.score(ch, obs, alloc, pos, vel)
         at_plan = (await self.score_at_plan(ch, obs, plan_pos, pos, vel, score)
                    if plan_pos is not None and c.phase == Phase.MISSION else None)
+        if score is not None and isinstance(c.leds, SimulationLedDriver):
+            # simulated LEDs: tell the simulator what they draw from the flight battery
+            c.ap.send_payload_power(score.p_led_w + score.p_cir_w)
         self._prev_vel = vel
         mask = np.asarray(alloc.led_mask, bool)
         swing = np.abs(np.asarray(alloc.precoder_a, float)).sum(-1) * mask
@@ -170,7 +175,9 @@ class SlotLoop:
             score=score, led_swing_a=[round(float(x), 6) for x in swing],
             plan_m=None if traj is None else np.round(np.asarray(traj.pos_m, float), 2).tolist(),
             rejected_frames=rejected_frames(c.link, c.state),
-            plan_pos_m=plan_pos, plan_score=at_plan)
+            plan_pos_m=plan_pos, plan_score=at_plan,
+            avionics_power_w=c.params.rotor.avionics_power_w, wind_estimate_m_s=wind,
+            policy_input=getattr(alloc, "policy_input", None), action_raw=getattr(alloc, "action_raw", None))
 
     async def score_at_plan(self, ch: SlotChannel, obs: Any, plan_pos: np.ndarray, pos: np.ndarray,
                             vel: np.ndarray, score: SlotScore | None) -> SlotScore | None:
@@ -186,7 +193,8 @@ class SlotLoop:
         if float(np.linalg.norm(plan_pos - pos)) < 0.01:
             return score
         ch_plan = at(ch, plan_pos)
-        obs_plan = observation(ch_plan, obs.uav_pos_m, obs.uav_vel_m_s, obs.slots_left)
+        obs_plan = observation(ch_plan, obs.uav_pos_m, obs.uav_vel_m_s, obs.slots_left,
+                               obs.wind_estimate_m_s)
         alloc = await self.decider.decide_aside(obs_plan, self.slot_s / 4)
         if alloc is None:
             return None
@@ -270,6 +278,8 @@ class SlotLoop:
         row = rec.row()
         c.slot_records.append(row)
         c.slots_journal.write(row)
+        if c.transitions is not None:
+            c.transitions.write(rec)
         if c.mqtt is not None:
             c.mqtt.publish("slot", {k: row.get(k) for k in MQTT_SLOT_KEYS})
         if c.on_slot is not None:
