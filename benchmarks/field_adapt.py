@@ -37,6 +37,13 @@ def _fmt(iv: Any, d: int = 3) -> str:
     return f"{iv.mean:.{d}f} [{iv.low:.{d}f}, {iv.high:.{d}f}]"
 
 
+def finished(model: Path) -> bool:
+    """A policy file whose training run finished (its record says so; a run still going or
+    killed writes ``final: false``)."""
+    rec = model.with_suffix(".json")
+    return model.is_file() and rec.is_file() and json.loads(rec.read_text())["info"].get("final") is not False
+
+
 def run_n(n: int, args: argparse.Namespace) -> dict[str, Any]:
     import torch
 
@@ -70,13 +77,13 @@ def run_n(n: int, args: argparse.Namespace) -> dict[str, Any]:
             runs = []
             for seed in args.seeds:
                 f = MODELS_DIR / f"{algo}_field_n{n}_k4_s{seed}.pt"
-                if f.is_file():
+                if finished(f):
                     runs.append(evaluate(str(f), p, args.tasks, ts, adapt=k).per_task)
             if runs:
                 rows[f"{algo} K = {k}"] = runs
         print(f"N={n}: {algo} done ({time.perf_counter() - t0:.0f} s)", flush=True)
     effect = {seed: context_effect(f, p, args.tasks, ts, max(args.ks)) for seed in args.seeds
-              if (f := MODELS_DIR / f"meta-sac_field_n{n}_k4_s{seed}.pt").is_file()}
+              if finished(f := MODELS_DIR / f"meta-sac_field_n{n}_k4_s{seed}.pt")}
     return {"n_leds": n, "rows": rows, "context_effect": effect, "wall_s": time.perf_counter() - t0, "task_seed": ts, "g_ref": g_ref}
 
 
@@ -150,7 +157,8 @@ def summarise(res: dict[str, Any], seeds_wanted: int) -> tuple[list[str], dict[s
     lines += ["", f"G (informed vs tuned orbit, {where}) = {100 * g:.2f} %." if g is not None else
               "G: docs/field_bound.json missing for these tasks.", ""]
     # the adaptation goals: K = 5 against K = 0, and against SAC fine-tuned with the same data and updates
-    for a, b in (("meta-sac K = 5", "meta-sac K = 0"), ("meta-sac K = 5", "sac K = 5"), ("sac K = 5", "sac K = 0"),
+    for a, b in (("meta-sac K = 1", "meta-sac K = 0"), ("meta-sac K = 5", "meta-sac K = 0"),
+                 ("meta-sac K = 5", "sac K = 5"), ("sac K = 5", "sac K = 0"),
                  ("meta-sac K = 5", "wind-aware orbit"), ("meta-sac K = 5", "orbit-fit (K = 1)")):
         if a in rows and b in rows and len(rows[b]) in (1, len(rows[a])):
             other = rows[b] * len(rows[a]) if len(rows[b]) == 1 else rows[b]  # a one-run baseline: paired per seed
