@@ -351,7 +351,7 @@ class Companion:
 
     # --- summary ---------------------------------------------------------------------
     def _finish(self, result: FlightResult) -> None:
-        from companion.outputs import FinalWrites, logs_report
+        from companion.outputs import FinalWrites
         from companion.records import write_parquet
 
         self.events_journal.close()
@@ -363,13 +363,18 @@ class Companion:
         result.summary = flight_summary(self, result)
         if getattr(self, "ap", None) is not None:
             result.summary["rejections"] = io_summary(self.link, self.state, self.ap)
-        tlog = self.link.tlog if getattr(self, "link", None) else None
-        tj = self.transitions.journal if self.transitions is not None else None
-        result.summary["log_failures"] = {
-            **log_failures([self.events_journal, self.slots_journal, tlog, tj]), **final.failures}
-        # what each journal holds: "slots.jsonl holds 16 of 20 slot records: the disk is full"
-        result.summary["logs"] = logs_report({"slots.jsonl": (self.slots_journal, None),
-                                              "events.jsonl": (self.events_journal, None),
-                                              "flight.tlog": (tlog, None), "transitions.jsonl": (tj, None)})
+        result.summary.update(logs_summary(self, final.failures))
         result.summary["battery_telemetry"] = self.battery.stats()
         result.summary["wind_estimate"] = self.wind.stats()
+
+
+def logs_summary(c: Companion, final_failures: dict[str, str]) -> dict[str, Any]:
+    """``log_failures`` (the logs that failed) and ``logs`` (what each journal holds: "slots.jsonl
+    holds 16 of 20 slot records: the disk is full") of ``summary.json``."""
+    from companion.outputs import logs_report
+
+    tlog = c.link.tlog if getattr(c, "link", None) else None
+    tj = c.transitions.journal if c.transitions is not None else None
+    return {"log_failures": {**log_failures([c.events_journal, c.slots_journal, tlog, tj]), **final_failures},
+            "logs": logs_report({"slots.jsonl": (c.slots_journal, None), "events.jsonl": (c.events_journal, None),
+                                 "flight.tlog": (tlog, None), "transitions.jsonl": (tj, None)})}

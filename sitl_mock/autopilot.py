@@ -58,6 +58,22 @@ TAKEOFF = mavlink.MAV_LANDED_STATE_TAKEOFF
 LANDING = mavlink.MAV_LANDED_STATE_LANDING
 
 
+def build_vehicle(config: MockConfig, conditions: Any) -> PointMass:
+    """The simulated airframe: the profile's rotor (with a field task's all-up weight and
+    drag area) and the configured battery; MockError naming a bad profile."""
+    from vlc.params import profile
+
+    try:
+        rotor = profile(config.profile).rotor
+    except ValueError as exc:
+        raise MockError(str(exc)) from None
+    if conditions is not None:
+        rotor = conditions.rotor(rotor)  # the task's all-up weight and drag area
+    cap = config.battery_capacity_wh
+    return PointMass(rotor=rotor, battery=Battery(cap, cap * config.battery_start_pct / 100.0),
+                     limits=config.limits)
+
+
 class MockAutopilot:
     """A MAVLink vehicle with a PX4 or ArduCopter personality.
 
@@ -68,8 +84,6 @@ class MockAutopilot:
     """
 
     def __init__(self, config: MockConfig | None = None, faults: Faults | None = None) -> None:
-        from vlc.params import profile
-
         self.config = config or MockConfig()
         self.flavor: Flavor | str = self.config.flavor
         self.faults = faults or Faults()
@@ -78,19 +92,10 @@ class MockAutopilot:
             self.params = ParamTable(cls, self.config.params)
         except ParamError as exc:
             raise MockError(str(exc)) from None
-        try:
-            rotor = profile(self.config.profile).rotor
-        except ValueError as exc:
-            raise MockError(str(exc)) from None
         self.conditions = self.config.conditions()  # vlc.field.FieldConditions or None
-        if self.conditions is not None:
-            rotor = self.conditions.rotor(rotor)  # the task's all-up weight and drag area
         self.air = Air(self.conditions, lambda: self.faults, self.config.physics_dt_s)
         self.payload_power: tuple[float, float] | None = None  # (sim time, W) of the last report
-        cap = self.config.battery_capacity_wh
-        self.vehicle = PointMass(
-            rotor=rotor, battery=Battery(cap, cap * self.config.battery_start_pct / 100.0),
-            limits=self.config.limits)
+        self.vehicle = build_vehicle(self.config, self.conditions)
         self.rng = random.Random(self.config.seed)
         self._t = 0.0
         self._clock_task: asyncio.Task[None] | None = None

@@ -310,7 +310,11 @@ async def test_hostile_battery_and_wind_frames_are_refused_and_the_measurement_h
         def _from_mock(self, data, addr):
             super()._from_mock(data, addr)
             for m in mavlink2.MAVLink(None).parse_buffer(data) or []:
-                if m.get_type() == "BATTERY_STATUS" and self.injected["bat_repeat"] < self.per_class \
+                # repeats start with the injection (once the companion flies the mission): before it
+                # has chosen its autopilot (companion.startup's identity window) no frame is the
+                # autopilot's, so no repeat could be told from the original
+                started = any(self.injected[c] for c in self.classes)
+                if m.get_type() == "BATTERY_STATUS" and started and self.injected["bat_repeat"] < self.per_class \
                         and self.companion is not None:
                     self._down.sendto(bytes(m.get_msgbuf()), self.companion)  # the same frame again, at once
                     self.injected["bat_repeat"] += 1
