@@ -7,8 +7,9 @@
 R_min, the box). Without a system id it locks onto the first vehicle heard (others are
 counted, not shown). The client never publishes: no will, no message.
 
-Every payload is checked: not JSON, not an object, over :data:`MAX_PAYLOAD` bytes, without
-a usable time, from another vehicle: skipped and counted by reason, never an error. A
+Every payload is checked: not JSON, not an object, over :data:`MAX_PAYLOAD` bytes (dropped on
+arrival), without a usable time, from another vehicle: skipped and counted by reason, never an
+error; the messages not yet read hold at most :data:`MAX_QUEUED_BYTES` (the oldest dropped). A
 broker that goes away (restart, network) is retried with back-off; the page says so.
 Messages carry mission time (``t_s``); a time more than :data:`NEW_FLIGHT_S` behind the
 newest, or a ``start`` event, begins a new flight in the model.
@@ -22,7 +23,7 @@ import logging
 import secrets
 import ssl
 import time
-from typing import Any
+from typing import Any, cast
 from urllib.parse import urlsplit
 
 from companion.view.model import FlightModel, num
@@ -30,6 +31,9 @@ from companion.view.model import FlightModel, num
 log = logging.getLogger(__name__)
 
 MAX_PAYLOAD = 256 * 1024
+#: what the messages waiting to be read may hold together [bytes]: beyond it the oldest go
+#: (a flood cannot grow the view's memory; 10 000 queued 256 KiB payloads would be 2.5 GB)
+MAX_QUEUED_BYTES = 16 * 1024 * 1024
 NEW_FLIGHT_S = 5.0
 SUBTOPICS = frozenset({"state", "slot", "event", "status", "mission"})
 #: connected but nothing heard for this long [wall s]: "waiting for the companion"
@@ -62,6 +66,37 @@ def parse_url(url: str) -> tuple[str, int, bool, str, int | None]:
             raise ValueError(f"{url!r}: the system id must be a number in 1..255, got {parts[1]!r}")
         sysid = int(parts[1])
     return u.hostname, port, u.scheme == "mqtts", prefix, sysid
+
+
+class _Inbox(asyncio.Queue):  # type: ignore[type-arg]
+    """aiomqtt's incoming queue: a payload over :data:`MAX_PAYLOAD` is dropped on arrival,
+    and the queue holds at most ``max_bytes`` of payloads (the oldest dropped beyond); both
+    are counted in the model's skipped messages."""
+
+    def __init__(self, model: FlightModel, max_bytes: int = MAX_QUEUED_BYTES) -> None:
+        super().__init__(0)
+        self.model, self.max_bytes, self.bytes = model, max_bytes, 0
+
+    @staticmethod
+    def _size(item: Any) -> int:
+        payload = getattr(item, "payload", None)
+        return len(payload) if isinstance(payload, bytes | bytearray | str) else 0
+
+    def put_nowait(self, item: Any) -> None:
+        n = self._size(item)
+        if n > MAX_PAYLOAD:
+            self.model.skip("mqtt", "over 256 KiB (dropped on arrival)")
+            return
+        while self.bytes + n > self.max_bytes and not self.empty():
+            self.get_nowait()
+            self.model.skip("mqtt", "dropped: the view fell behind")
+        self.bytes += n
+        super().put_nowait(item)
+
+    def get_nowait(self) -> Any:
+        item = super().get_nowait()
+        self.bytes -= self._size(item)
+        return item
 
 
 class BrokerSource:
@@ -117,10 +152,11 @@ class BrokerSource:
         tls = None
         if self.tls:
             tls = ssl.create_default_context(cafile=self.ca_file or None)
+        inbox = _Inbox(self.model)  # one per connection, as aiomqtt's own
         return aiomqtt.Client(self.host, self.port, identifier=f"uavvlc-view-{secrets.token_hex(4)}",
                               username=self.username or None, password=self.password or None,
                               tls_context=tls, keepalive=10, timeout=5.0, clean_session=True,
-                              max_queued_incoming_messages=10_000)
+                              queue_type=cast(Any, lambda maxsize=0: inbox))
 
     async def run(self) -> None:
         """Connect, subscribe, read; on any failure retry with back-off, for ever."""

@@ -379,6 +379,50 @@ def test_broker_url_and_payloads_are_checked():
     assert model.state_at(None)["position_m"] == [1.0, 2.0, 3.0]
 
 
+def test_the_views_inbox_is_bounded_in_bytes():
+    # what a flood can make the view hold: at most max_bytes of payloads (the oldest go), and
+    # nothing over 256 KiB at all (aiomqtt queues a Message per arrival; these stand in for it)
+    from types import SimpleNamespace
+
+    from companion.view.broker import _Inbox
+
+    model = FlightModel()
+    inbox = _Inbox(model, max_bytes=1_000_000)
+    for i in range(100):
+        inbox.put_nowait(SimpleNamespace(topic="uavvlc/1/state", payload=bytes([i % 256]) * 200_000))
+        assert inbox.bytes <= 1_000_000
+    inbox.put_nowait(SimpleNamespace(topic="uavvlc/1/state", payload=b"x" * (256 * 1024 + 1)))
+    assert inbox.qsize() == 5 and inbox.bytes == 5 * 200_000  # 5 x 200 kB fit in 1 MB
+    assert inbox.get_nowait().payload[:1] == bytes([95])  # the newest five are kept: 95..99
+    assert inbox.bytes == 4 * 200_000
+    assert dict(model.skipped) == {"mqtt: dropped: the view fell behind": 95,
+                                   "mqtt: over 256 KiB (dropped on arrival)": 1}
+
+
+@pytest.mark.mqtt
+async def test_a_huge_payload_through_the_broker_never_reaches_the_view(broker):
+    model = FlightModel()
+    src = BrokerSource(f"mqtt://127.0.0.1:{broker.port}", model, backoff_s=(0.1, 0.2))
+    task = asyncio.create_task(src.run())
+    try:
+        deadline = time.monotonic() + 10
+        while src.status != "live" and time.monotonic() < deadline:
+            await asyncio.sleep(0.05)
+        assert src.status == "live"
+        await asyncio.sleep(0.3)  # subscribed
+        async with aiomqtt.Client("127.0.0.1", broker.port, identifier="hostile") as pub:
+            await pub.publish("uavvlc/1/event", b"{" + b" " * 2_000_000 + b"}", qos=1)
+            await pub.publish("uavvlc/1/state", json.dumps({"t_s": 5.0, "pos_enu_m": [1, 2, 3]}), qos=1)
+        while model.t_last != 5.0 and time.monotonic() < deadline:
+            await asyncio.sleep(0.05)
+        assert model.state_at(None)["position_m"] == [1.0, 2.0, 3.0]
+        assert dict(model.skipped) == {"mqtt: over 256 KiB (dropped on arrival)": 1}
+    finally:
+        task.cancel()
+        with contextlib.suppress(asyncio.CancelledError, aiomqtt.MqttError):
+            await task
+
+
 @pytest.mark.mqtt
 async def test_broker_restart_and_the_view_never_publishes(broker_factory):
     b = broker_factory
