@@ -86,10 +86,12 @@ class Page:
         self.ctx.close()
 
 
-def expected(rec, leds=True):
-    """What the page must show for one slot record (slots.jsonl)."""
+def expected(rec, leds=True, ended=False):
+    """What the page must show for one slot record (slots.jsonl); ``ended``: after the flight
+    (the LEDs off, the last slot's verdicts in the past tense)."""
+    was = "was " if ended else ""
     out = {"slot": f"{rec['slot'] + 1} / {rec['slots_left'] + rec['slot']}",
-           "users": [[f"{r:.3f}{THIN}bit/s/Hz", "served" if r >= R_MIN else "not served"]
+           "users": [[f"{r:.3f}{THIN}bit/s/Hz", was + ("served" if r >= R_MIN else "not served")]
                      for r in rec["rates_bit_s_hz"]]}
     if leds:
         out["leds"] = ["1" if m else "0" for m in rec["led_mask"]]
@@ -117,7 +119,7 @@ def test_page_of_a_finished_flight_folder_and_its_replay(browser, view_demo):
     view = ViewProc(str(view_demo))
     try:
         pg = Page(browser, view.url)
-        last = expected(rows[-1], leds=False)
+        last = expected(rows[-1], leds=False, ended=True)
         s = pg.until(lambda s: s["slot"] == last["slot"] and s["users"])
         assert s["users"] == last["users"]
         assert s["leds"] == ["0"] * 10  # the flight is over: all LEDs off
@@ -165,7 +167,7 @@ def test_page_follows_a_lockstep_demo_live(browser, tmp_path):
         assert mission[-1][1] - mission[0][1] >= 5 * span - 1, (mission[0], mission[-1])
         # the flight is over and the page stays with it (the view keeps serving)
         s = pg.until(lambda s: s["src"] == "flight ended")
-        assert s["slot"] == "60 / 60" and s["users"] == expected(rows[-1])["users"]
+        assert s["slot"] == "60 / 60" and s["users"] == expected(rows[-1], ended=True)["users"]
         pg.close()
     finally:
         if proc.poll() is None:
@@ -193,7 +195,7 @@ def test_page_from_mqtt_through_mosquitto_and_a_broker_restart(browser, broker, 
         rows = journal(out / "slots.jsonl")
         check_live(samples, rows, 60)
         s = pg.until(lambda s: s["src"] == "flight ended")  # the companion's "offline"
-        assert s["slot"] == "60 / 60" and s["users"] == expected(rows[-1])["users"]
+        assert s["slot"] == "60 / 60" and s["users"] == expected(rows[-1], ended=True)["users"]
         broker.stop()
         pg.until(lambda s: s["src"] == "broker down, reconnecting")
         broker.start()

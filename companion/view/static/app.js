@@ -373,11 +373,14 @@ function renderUsers(st) {
     r.childNodes[1].firstChild.style.width = (us.rate_bit_s_hz == null ? 0 : Math.min(100, 100 * us.rate_bit_s_hz / top)).toFixed(1) + "%";
     r.childNodes[1].childNodes[1].style.left = (rmin == null ? -10 : 100 * rmin / top).toFixed(1) + "%";
     setText(r.childNodes[2], u(us.rate_bit_s_hz, 3, "bit/s/Hz"));
-    setText(r.childNodes[3], us.served == null ? "–" : us.served ? "served" : "not served");
+    setText(r.childNodes[3], us.served == null ? "–" : st.ended ? (us.served ? "was served" : "was not served")
+      : us.served ? "served" : "not served");
   });
   let sum = box.querySelector(".summary");
   if (!sum) { sum = document.createElement("div"); sum.className = "summary"; box.appendChild(sum); }
-  setText(sum, "R_min " + u(rmin, 2, "bit/s/Hz") + " (the white tick) · " + served + " of " + users.length +
+  // after the flight the LEDs are off: the rates are those of the last slot, said so
+  const last = st.ended ? "the flight is over, its last slot" + (st.slot_number != null ? " (" + st.slot_number + ")" : "") + ": " : "";
+  setText(sum, last + "R_min " + u(rmin, 2, "bit/s/Hz") + " (the white tick) · " + served + " of " + users.length +
     " served · sum rate " + u(st.sum_rate_bit_s_hz, 3, "bit/s/Hz") + " · feasible " +
     (st.feasible == null ? "–" : st.feasible ? "yes" : "no") + " · allocator " + (st.allocator || "–") +
     (st.fallback ? " (fallback: " + st.fallback + ")" : ""));
