@@ -8,9 +8,11 @@ import hashlib
 import json
 import logging
 import math
+import os
 import shutil
 import socket
 import time
+from pathlib import Path
 
 import aiomqtt
 import pytest
@@ -222,6 +224,80 @@ def test_the_view_has_no_way_to_the_vehicle():
             names = ([a.name for a in node.names] if isinstance(node, ast.Import)
                      else [node.module or ""] if isinstance(node, ast.ImportFrom) else [])
             assert not forbidden & set(names), (path.name, names)
+
+
+def test_serving_a_flight_loads_nothing_that_talks_to_the_vehicle(view_demo):
+    """The same rule at run time and through every import, lazy ones included: a fresh
+    interpreter that reads a flight folder and answers /api/state and /api/history has
+    loaded none of the modules that talk MAVLink to the vehicle or publish."""
+    import subprocess
+    import sys
+
+    code = f"""
+import asyncio, sys
+from companion.view.app import Hub
+from companion.view.folder import FolderSource
+from companion.view.model import FlightModel
+from companion.view.server import ViewServer
+from tests.companion.viewkit import get, request
+
+async def main():
+    model = FlightModel()
+    src = FolderSource({str(view_demo)!r}, model)
+    for _ in range(50):
+        src.poll()
+    hub = Hub(model, src, rate_hz=20)
+    server = ViewServer(hub, "127.0.0.1", 0)
+    hub.server = server
+    await server.start()
+    task = asyncio.create_task(hub.run())
+    for path in ("/api/state", "/api/history", "/"):
+        status, _, _ = await request("127.0.0.1", server.port, get(path, server.port))
+        assert status == 200, (path, status)
+    task.cancel()
+    await server.close()
+
+asyncio.run(main())
+forbidden = {{"companion.link", "companion.transport", "companion.autopilot", "companion.mqtt",
+             "companion.codec", "companion.setpoints", "companion.mission", "companion.tcp",
+             "pymavlink.mavutil", "paho", "aiomqtt"}}
+print(sorted(forbidden & set(sys.modules)))
+"""
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60,
+                         cwd=Path(__file__).resolve().parents[2])
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.strip().splitlines()[-1] == "[]", out.stdout
+
+
+def test_the_token_printed_at_start_is_the_one_the_server_wants(view_demo):
+    """``uav-vlc view DIR --listen 127.0.0.2:0``: the one line it prints carries the token,
+    and that token (and only it) opens the API."""
+    import re
+    import subprocess
+    import sys
+
+    proc = subprocess.Popen([sys.executable, "-m", "companion", "view", str(view_demo), "--listen", "127.0.0.2:0"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    try:
+        line = proc.stdout.readline()
+        m = re.match(r"view: http://127\.0\.0\.2:(\d+)/\?token=([A-Za-z0-9_-]+) ", line)
+        assert m, line
+        port, token = int(m.group(1)), m.group(2)
+
+        async def probe():
+            plain = await request("127.0.0.2", port, get("/api/state", port, host="127.0.0.2"))
+            wrong = await request("127.0.0.2", port, get("/api/state", port, host="127.0.0.2",
+                                                         extra=f"Authorization: Bearer {token[::-1]}\r\n"))
+            right = await request("127.0.0.2", port, get("/api/state", port, host="127.0.0.2",
+                                                         extra=f"Authorization: Bearer {token}\r\n"))
+            return plain[0], wrong[0], right[0]
+
+        assert asyncio.run(probe()) == (403, 403, 200)
+    finally:
+        proc.terminate()
+        _, err = proc.communicate(timeout=10)
+    assert token not in err  # printed once, on stdout, never logged
 
 
 def snapshot(folder):
