@@ -27,8 +27,11 @@ import time
 from pathlib import Path
 from typing import Any
 
+#: every ``uav-vlc train`` option a run depends on, but --leds / --seed (one run each) and
+#: the per-run files (tests/vlc/experiments/test_sweeps.py checks the parser has no other)
 TRAIN_KEYS = ("algo", "profile", "users", "steps", "preset", "action_mode", "eval_every", "eval_tasks",
-              "time_limit", "second_order", "warm_start", "bc_weight", "updates_per_step")
+              "time_limit", "cpu_limit", "second_order", "meta", "inner_steps", "context_dim", "warm_start",
+              "bc_weight", "actor_lr", "updates_per_step")
 
 
 def model_name(algo: str, profile_name: str, n_leds: int, n_users: int, seed: int) -> str:
@@ -61,9 +64,9 @@ def run_training(config: dict[str, Any]) -> dict[str, Any]:
 
     name = str(config["name"])
     command = ("uav-vlc train " + " ".join(
-        f"--{k.replace('_', '-')} {config[k]}" for k in ("algo", "profile", "leds", "users", "steps", "seed", "preset",
-                                                         "action_mode", "eval_every", "eval_tasks", "time_limit",
-                                                         "warm_start", "bc_weight", "updates_per_step")
+        f"--{k.replace('_', '-')} {config[k]}" for k in ("algo", "profile", "leds", "users", "steps", "seed",
+                                                         *(k for k in TRAIN_KEYS if k not in ("algo", "profile", "users",
+                                                                                              "steps", "second_order")))
         if config.get(k) is not None) + (" --second-order" if config.get("second_order") else "")
         + f" --out {name}.pt")
     t0 = time.perf_counter()

@@ -75,7 +75,10 @@ def test_meta_sac_inner_step_descends_on_a_committed_model():
 @pytest.mark.parametrize("inner_loss", ["reward", "td"])
 def test_context_inner_step_descends(inner_loss):
     torch.manual_seed(0)
-    cfg = CaviaConfig(hidden=(32, 32), context_dim=3, inner_lr=1e-3, inner_loss=inner_loss, inner_steps=1)
+    # inner_lr 0.1: a step of norm ~1e-3 (reward) / ~5e-3 (td), small enough for the first-order
+    # descent, large enough to move a float32 loss of ~1 by more than its resolution (~1e-7);
+    # at 1e-3 the reward step (~8e-6) changes the loss by less than one float32 ulp
+    cfg = CaviaConfig(hidden=(32, 32), context_dim=3, inner_lr=0.1, inner_loss=inner_loss, inner_steps=1)
     agent = ContextAgent(5, 2, cfg)
     g = torch.Generator().manual_seed(1)
     b = Batch(torch.randn(1, 40, 5, generator=g), torch.rand(1, 40, 2, generator=g) * 2 - 1,
@@ -86,7 +89,7 @@ def test_context_inner_step_descends(inner_loss):
     def loss(p: torch.Tensor) -> float:
         return float(agent.inner_loss(b, p.detach(), torch.Generator().manual_seed(2)).sum())
 
-    assert loss(phi) < loss(torch.zeros_like(phi))
+    assert loss(phi) < loss(torch.zeros_like(phi)) < loss(-phi)  # the step descends; its reverse ascends
 
 
 @pytest.fixture(scope="module")

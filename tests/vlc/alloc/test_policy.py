@@ -138,7 +138,7 @@ def test_committed_models_load_for_their_parameters(params):
     files = sorted(MODELS_DIR.glob("*_n*_k*.pt"))
     assert files, "no committed models"
     for f in files:
-        m = re.fullmatch(r"(meta-sac|sac)_(physical|paper)_n(\d+)_k(\d+)(_s\d+)?", f.stem)
+        m = re.fullmatch(r"(meta-sac|sac)_(physical|paper|field)_n(\d+)_k(\d+)(_s\d+)?", f.stem)
         assert m is not None, f"unexpected model file name {f.name}"
         algo, prof, n, k = m.group(1), m.group(2), int(m.group(3)), int(m.group(4))
         p = profile(prof).with_(led={"n_leds": n}, comm={"n_users": k})

@@ -23,6 +23,24 @@ from vlc.experiments.cluster import ClusterError, parse_address
 ROOT = Path(__file__).resolve().parents[3]
 
 
+def test_a_sweep_run_gets_every_training_option():
+    """Each ``uav-vlc train`` option reaches the runs of a sweep (TRAIN_KEYS), but those that
+    make the sweep (--leds, --seed, --workers, --ray) and those of the per-run files and
+    console. An option added to the parser and not here would be missing in every sweep run
+    (an AttributeError in the worker) or, worse, silently at its default."""
+    import argparse
+
+    from vlc.alloc.train import add_arguments
+    from vlc.experiments.sweeps import TRAIN_KEYS
+
+    p = argparse.ArgumentParser()
+    add_arguments(p)
+    options = {a.dest for a in p._actions if a.dest != "help"}
+    per_sweep = {"leds", "seed", "workers", "ray"}
+    per_run = {"out", "checkpoint", "checkpoint_every", "resume", "logdir", "no_tensorboard", "threads", "no_progress"}
+    assert options - per_sweep - per_run == set(TRAIN_KEYS)
+
+
 @pytest.mark.parametrize("text,expected", [
     ("auto", ("auto", None, None)),
     ("127.0.0.1:6379", ("127.0.0.1:6379", "127.0.0.1", 6379)),
