@@ -405,3 +405,36 @@ def render_markdown(report: dict[str, Any]) -> str:
             lines.append(f"- greedy (evaluation): {_fmt(conv['greedy'], 4)} W")
         lines.append("")
     return "\n".join(lines)
+
+
+#: results.json keys that measure the run (times, command, date, machine), not its results
+RUN_KEYS = frozenset({"wall_s", "latency_ms", "date", "command", "machine", "workers", "runs_own_s", "figures", "runs"})
+
+
+def metrics_of(report: Any) -> Any:
+    """A results.json without what measures the run: what two runs of one configuration share."""
+    if isinstance(report, dict):
+        return {k: metrics_of(v) for k, v in report.items() if k not in RUN_KEYS}
+    if isinstance(report, list):
+        return [metrics_of(v) for v in report]
+    return report
+
+
+def metric_differences(a: Any, b: Any, where: str = "") -> list[str]:
+    """Every place where two reports' metrics differ, as `path: a != b` (empty when equal)."""
+    a, b = metrics_of(a), metrics_of(b)
+    if isinstance(a, dict) and isinstance(b, dict):
+        out = []
+        for k in sorted(set(a) | set(b), key=str):
+            at = f"{where}.{k}" if where else str(k)
+            if k not in a or k not in b:
+                out.append(f"{at}: only in {'the second' if k not in a else 'the first'}")
+            else:
+                out += metric_differences(a[k], b[k], at)
+        return out
+    if isinstance(a, list) and isinstance(b, list):
+        if len(a) != len(b):
+            return [f"{where}: {len(a)} entries != {len(b)}"]
+        return [d for i, (x, y) in enumerate(zip(a, b, strict=True)) for d in metric_differences(x, y, f"{where}[{i}]")]
+    both_nan = isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b)
+    return [] if a == b or both_nan else [f"{where}: {a!r} != {b!r}"]

@@ -28,6 +28,8 @@ torch = pytest.importorskip("torch")
 
 from ray.cluster_utils import Cluster  # noqa: E402
 
+from vlc.experiments.report import metrics_of  # noqa: E402
+
 pytestmark = [pytest.mark.ray, pytest.mark.timeout(900)]
 ROOT = Path(__file__).resolve().parents[3]
 # a real training sweep, short: 3 seeds x 3 N, the smoke networks, 1 500 slot-steps each
@@ -112,20 +114,6 @@ def test_training_sweep_survives_a_killed_node_with_the_local_pools_weights(clus
         assert a["log_alpha"] == b["log_alpha"]
 
 
-def _metrics(report: dict) -> dict:
-    """results.json without what measures the run (times, command, date, machine)."""
-    drop = {"wall_s", "latency_ms", "date", "command", "machine", "workers", "runs_own_s", "figures", "runs"}
-
-    def clean(x):
-        if isinstance(x, dict):
-            return {k: clean(v) for k, v in x.items() if k not in drop}
-        if isinstance(x, list):
-            return [clean(v) for v in x]
-        return x
-
-    return clean(report)
-
-
 def test_reproduce_on_ray_equals_the_local_pool_and_a_lost_cluster_resumes(cluster, tmp_path):
     """The smoke reproduction (physical profile) on the cluster equals the local pool's
     results.json in every metric. Then the head is killed mid-run of a fresh reproduction:
@@ -140,7 +128,7 @@ def test_reproduce_on_ray_equals_the_local_pool_and_a_lost_cluster_resumes(clust
     rc, _, err = _finish(_uav_vlc(*args, "--out", str(tmp_path / "ray"), "--ray", c.address))
     assert rc == 0, err[-2000:]
     local = json.loads((tmp_path / "local" / "results.json").read_text())
-    assert _metrics(json.loads((tmp_path / "ray" / "results.json").read_text())) == _metrics(local)
+    assert metrics_of(json.loads((tmp_path / "ray" / "results.json").read_text())) == metrics_of(local)
     # the head dies mid-run
     proc = _uav_vlc(*args, "--out", str(tmp_path / "lost"), "--ray", c.address)
     cache = tmp_path / "lost" / "cache"
@@ -162,7 +150,7 @@ def test_reproduce_on_ray_equals_the_local_pool_and_a_lost_cluster_resumes(clust
     assert rc == 0, err[-2000:]
     m = re.search(r"(\d+) runs executed, (\d+) cached, 0 failed", out)
     assert m and int(m.group(2)) >= kept, out
-    assert _metrics(json.loads((tmp_path / "lost" / "results.json").read_text())) == _metrics(local)
+    assert metrics_of(json.loads((tmp_path / "lost" / "results.json").read_text())) == metrics_of(local)
 
 
 def _slow_square(config):
