@@ -89,15 +89,13 @@ def test_warm_start_needs_fewer_iterations():
     assert np.median(warm) < np.median(cold), (warm, cold)
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("horizon", [None, 15])
-def test_many_random_missions_end_at_home(horizon):
-    # 20 missions of 60 slots with random jumpy wishes, whole-mission and receding solves
+def _random_missions_end_at_home(horizon, missions):
+    # missions of 60 slots with random jumpy wishes, whole-mission and receding solves
     cfg = PlannerConfig.from_params(PHYS, horizon_slots=horizon)
     pl = Planner(cfg)
     rng = np.random.default_rng(11)
     L = PHYS.flight.n_slots
-    for _ in range(20):
+    for _ in range(missions):
         pl.reset()
         q, v = np.asarray(cfg.home_m, float), np.zeros(3)
         for k in range(L):
@@ -109,3 +107,18 @@ def test_many_random_missions_end_at_home(horizon):
             assert not tr.fastest_return, (k, tr.status)
             q, v = tr.pos_m[1].copy(), tr.vel_m_s[1].copy()
         np.testing.assert_array_equal(q, cfg.home_m)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("horizon", [None, 15])
+def test_many_random_missions_end_at_home(horizon):
+    # the default run: the first 6 missions of the stream (the whole-mission solves are ~0.15 s
+    # each, 360 per mission set); the explore tier below flies 20 of the same stream
+    _random_missions_end_at_home(horizon, 6)
+
+
+@pytest.mark.explore
+@pytest.mark.parametrize("horizon", [None, 15])
+def test_many_random_missions_end_at_home_explore(horizon):
+    # opt-in tier (python -m pytest -m explore tests/planner): 20 missions, the default run's 6 and 14 more
+    _random_missions_end_at_home(horizon, 20)

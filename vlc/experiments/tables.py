@@ -12,6 +12,31 @@ from vlc.experiments.presets import LEARNED, Preset, preset_params, sweep_values
 from vlc.experiments.runs import EvalJob, committed_model, model_history
 from vlc.params import profile
 
+#: per-task metrics that are fractions (of slots, of users); every other one (rates, powers,
+#: EE, the home error) is a nonnegative quantity
+FRACTION_METRICS = frozenset({"feasible", "qos"})
+
+
+def metric_range(metric: str) -> tuple[float, float]:
+    """The range a per-task metric of :func:`vlc.experiments.evaluate.evaluate` cannot leave."""
+    return (0.0, 1.0) if metric in FRACTION_METRICS else (0.0, math.inf)
+
+
+def within_range(summary: dict[str, Any], metric: str) -> dict[str, Any]:
+    """A seed-level interval cut to the range its metric cannot leave.
+
+    With 3 or 4 training seeds :func:`vlc.experiments.stats.hierarchical_ci` is the Student-t
+    interval over the seed means, which crosses 0 when the seeds disagree (a fraction of
+    [-0.16, 0.42]); the true mean lies inside the range, so the cut interval covers it whenever
+    the t interval does. The bootstrap intervals never leave the range and are unchanged.
+    """
+    lo, hi = metric_range(metric)
+    low, high = max(summary["low"], lo), min(summary["high"], hi)
+    if (low, high) == (summary["low"], summary["high"]) or not (math.isfinite(low) and math.isfinite(high)):
+        return summary
+    return {**summary, "low": low, "high": high, "half_width": 0.5 * (high - low),
+            "method": f"{summary['method']} (cut to the quantity's range)"}
+
 
 def merge_seeds(label: str, runs: list[dict[str, Any]], seed: int = 0) -> dict[str, Any]:
     """One result from the runs of one configuration, one run per training seed's model.
@@ -33,7 +58,7 @@ def merge_seeds(label: str, runs: list[dict[str, Any]], seed: int = 0) -> dict[s
         return {**first, "summary": summary, "n_seeds": 1}
     if any(r["task_seeds"] != first["task_seeds"] for r in runs):
         raise ValueError(f"{label}: the runs of one configuration flew different tasks")
-    summary = {k: hierarchical_ci([r["per_task"][k] for r in runs], seed=seed).to_dict()
+    summary = {k: within_range(hierarchical_ci([r["per_task"][k] for r in runs], seed=seed).to_dict(), k)
                for k in first["per_task"]}
     for k in first["summary"]:
         summary.setdefault(k, first["summary"][k])  # e.g. at_home (not a per-task metric)

@@ -161,6 +161,42 @@ def test_hierarchical_interval_carries_seed_variance():
     assert not hierarchical_ci([[1.0] * 6, [2.0] * 6]).has_interval
 
 
+def test_three_seeds_that_disagree_keep_a_fraction_inside_its_range():
+    # Seed means 0, 0, 0.39 of a fraction (two seeds that never serve a slot, one that does):
+    # mean 0.13, sd 0.2252, t_{.975,2} = 4.302653, half-width 4.302653 * 0.2252 / sqrt(3)
+    # = 0.5594, so the t interval is [-0.429, 0.689]: below 0, where no fraction can be. Cut
+    # to [0, 1] it keeps its upper end and still covers every mean the t interval covers.
+    from vlc.experiments.tables import within_range
+
+    groups = [[0.0] * 20, [0.0] * 20, [0.39] * 20]
+    free = hierarchical_ci(groups).to_dict()
+    assert free["low"] == pytest.approx(0.13 - 4.302653 * np.std([0, 0, 0.39], ddof=1) / math.sqrt(3), rel=1e-5)
+    assert free["low"] < 0
+    cut = within_range(free, "feasible")
+    assert (cut["mean"], cut["high"]) == (free["mean"], free["high"]) and cut["low"] == 0.0
+    assert cut["half_width"] == pytest.approx(0.5 * free["high"])
+    assert "cut to the quantity's range" in cut["method"]
+    # one that stays inside is left alone, and so is a quantity without an interval
+    inside = hierarchical_ci([[0.4] * 5, [0.5] * 5, [0.6] * 5]).to_dict()
+    assert within_range(inside, "feasible") == inside
+    none = hierarchical_ci([[0.0] * 5, [0.1] * 5]).to_dict()
+    assert within_range(none, "feasible") == none
+
+
+def test_merged_seeds_of_every_table_metric_stay_in_range():
+    from vlc.experiments.tables import merge_seeds, metric_range
+
+    per = [{"feasible": [0.0] * 5, "qos": [0.0] * 5, "ee": [0.0] * 5, "p_tot": [160.0] * 5},
+           {"feasible": [0.0] * 5, "qos": [0.1] * 5, "ee": [0.0] * 5, "p_tot": [161.0] * 5},
+           {"feasible": [0.4] * 5, "qos": [0.9] * 5, "ee": [0.02] * 5, "p_tot": [180.0] * 5}]
+    runs = [{"task_seeds": [1, 2, 3, 4, 5], "per_task": p, "summary": {}} for p in per]
+    merged = merge_seeds("ppo", runs)
+    for k, v in merged["summary"].items():
+        lo, hi = metric_range(k)
+        assert lo <= v["low"] <= v["mean"] <= v["high"] <= hi, (k, v)
+    assert metric_range("feasible") == (0.0, 1.0) and metric_range("p_tot") == (0.0, math.inf)
+
+
 def test_ratio_ci_covers_true_ratio():
     # Paired samples a_i = 1.47 b_i + noise, b_i ~ N(10, 1): true ratio of means 1.47.
     # The percentile bootstrap is approximate; over 300 repetitions of n = 30 its coverage
