@@ -28,6 +28,7 @@ torch = pytest.importorskip("torch")
 
 from ray.cluster_utils import Cluster  # noqa: E402
 
+from tests.vlc.experiments.interactive import sigint_state, uav_vlc_argv  # noqa: E402
 from vlc.experiments.report import metrics_of  # noqa: E402
 
 pytestmark = [pytest.mark.ray, pytest.mark.timeout(900)]
@@ -220,14 +221,16 @@ def test_ctrl_c_on_ray_keeps_the_finished_runs(cluster, tmp_path):
     c, _ = cluster
     args = ["train", "--algo", "sac", "--preset", "smoke", "--leds", "1", "10", "--seed", "1", "2", "--steps", "1500",
             "--eval-every", "750", "--eval-tasks", "4", "--no-progress", "--out", str(tmp_path), "--ray", c.address]
-    proc = _uav_vlc(*args)
+    # Ctrl-C as at a terminal, whatever this process inherited (tests/vlc/experiments/interactive.py)
+    proc = subprocess.Popen(uav_vlc_argv(*args), cwd=ROOT, env={**os.environ, "OMP_NUM_THREADS": "1"},
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 300
     while not list(tmp_path.glob("*.pt")) and time.monotonic() < deadline:
         time.sleep(0.2)
     proc.send_signal(signal.SIGINT)
     rc, _, err = _finish(proc, timeout=120)
     lines = [ln for ln in err.splitlines() if ln.strip()]
-    assert rc == 130 and len(lines) == 1 and "interrupted:" in lines[0], err[-2000:]
+    assert rc == 130 and len(lines) == 1 and "interrupted:" in lines[0], (sigint_state(), err[-2000:])
     done = len(list(tmp_path.glob("*.pt")))
     rc, out, err = _finish(_uav_vlc(*args))
     assert rc == 0, err[-2000:]

@@ -17,6 +17,7 @@ from pathlib import Path
 import pytest
 
 from companion.cli import main
+from tests.vlc.experiments.interactive import sigint_state, uav_vlc_argv
 from vlc.experiments.cache import ResultCache, SweepError, run_all
 from vlc.experiments.cluster import ClusterError, parse_address
 
@@ -133,22 +134,31 @@ def test_failed_runs_make_the_sweep_exit_1_and_say_how_many(tmp_path, capsys):
 @pytest.mark.slow
 def test_ctrl_c_mid_sweep_keeps_the_finished_runs_and_the_rerun_continues(tmp_path):
     """SIGINT to a local-pool training sweep after its first model is written: exit 130, one
-    line, the worker processes gone; the same command then trains only the runs not finished."""
-    args = [sys.executable, "-m", "companion.cli", "train", "--algo", "sac", "--preset", "smoke", "--leds", "1",
-            "--seed", "1", "2", "--steps", "700", "--eval-every", "700", "--eval-tasks", "2", "--no-progress",
+    line, the worker processes gone; the same command then trains only the runs not finished.
+    Three seeds on one worker: once the first model is written two runs remain (about 4 s each
+    in a warm worker), so the signal lands mid-sweep however late this process sees the file;
+    a failure says when it was seen and sent."""
+    # Ctrl-C as at a terminal, whatever this process inherited (tests/vlc/experiments/interactive.py)
+    args = [*uav_vlc_argv("train"), "--algo", "sac", "--preset", "smoke", "--leds", "1",
+            "--seed", "1", "2", "3", "--steps", "700", "--eval-every", "700", "--eval-tasks", "2", "--no-progress",
             "--workers", "1", "--out", str(tmp_path)]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    t0 = time.monotonic()
     proc = subprocess.Popen(args, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 240
+    deadline = t0 + 240
     while not list(tmp_path.glob("*.pt")) and time.monotonic() < deadline:
         time.sleep(0.1)
+    seen = sorted(p.name for p in tmp_path.glob("*.pt"))
+    t_sent = time.monotonic() - t0
     proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=60)
+    out, err = proc.communicate(timeout=60)
     lines = [ln for ln in err.splitlines() if ln.strip()]
-    assert proc.returncode == 130 and len(lines) == 1 and lines[0].startswith("uav-vlc train: interrupted:"), err
+    said = f"models seen {seen}, signal sent at {t_sent:.1f} s, exit {proc.returncode}; {sigint_state()}; " \
+           f"stdout {out!r}; stderr {err!r}"
+    assert proc.returncode == 130 and len(lines) == 1 and lines[0].startswith("uav-vlc train: interrupted:"), said
     kept = len(list(tmp_path.glob("*.pt")))
-    assert kept == 1  # seed 1 written, seed 2 cut off (one worker: one run at a time)
+    assert 1 <= kept <= 2, said  # seed 1 written, at least seed 3 cut off (one worker: one run at a time)
     again = subprocess.run(args, cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
     assert again.returncode == 0, again.stderr[-2000:]
     m = re.search(r"(\d+) runs executed, (\d+) cached, 0 failed", again.stdout)
-    assert m and int(m.group(2)) == 1 and int(m.group(1)) == 1
+    assert m and int(m.group(2)) == kept and int(m.group(1)) == 3 - kept
