@@ -11,17 +11,8 @@ import argparse
 import json
 import sys
 from pathlib import Path
-from typing import Any
 
-from vlc.experiments.report import metric_differences, metrics_of
-
-
-def _leaves(x: Any) -> int:
-    if isinstance(x, dict):
-        return sum(_leaves(v) for v in x.values())
-    if isinstance(x, list):
-        return sum(_leaves(v) for v in x)
-    return 1
+from vlc.experiments.report import metric_differences, metrics_of, value_count
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -35,7 +26,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"compare_results: {exc}", file=sys.stderr)
         return 2
     diffs = metric_differences(a, b)
-    print(f"{_leaves(metrics_of(a))} values compared; {len(diffs)} differ")
+    print(f"{value_count(metrics_of(a))} values compared; {len(diffs)} differ")
     for d in diffs[:50]:
         print("  " + d)
     if len(diffs) > 50:

@@ -29,17 +29,9 @@ from pathlib import Path
 
 os.environ["RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"] = "0"  # else Ray swaps 127.0.0.1 for the machine's address
 
-from vlc.experiments.report import metric_differences, metrics_of
+from vlc.experiments.report import metric_differences, metrics_of, value_count
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def _leaves(x: object) -> int:
-    if isinstance(x, dict):
-        return sum(_leaves(v) for v in x.values())
-    if isinstance(x, list):
-        return sum(_leaves(v) for v in x)
-    return 1
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -92,7 +84,7 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     got = json.loads((args.out / "results.json").read_text())
     diffs = metric_differences(got, local)
-    compared = _leaves(metrics_of(local))
+    compared = value_count(metrics_of(local))
     print(f"ray_reproduce: {compared} values compared with {args.local}; {len(diffs)} differ")
     for d in diffs[:20]:
         print("  " + d)

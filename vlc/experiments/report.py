@@ -420,6 +420,15 @@ def metrics_of(report: Any) -> Any:
     return report
 
 
+def value_count(x: Any) -> int:
+    """How many values (leaves) a results.json part holds: what a comparison compares."""
+    if isinstance(x, dict):
+        return sum(value_count(v) for v in x.values())
+    if isinstance(x, list):
+        return sum(value_count(v) for v in x)
+    return 1
+
+
 def metric_differences(a: Any, b: Any, where: str = "") -> list[str]:
     """Every place where two reports' metrics differ, as `path: a != b` (empty when equal)."""
     a, b = metrics_of(a), metrics_of(b)

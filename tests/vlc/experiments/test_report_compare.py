@@ -21,3 +21,9 @@ def test_every_difference_is_named_by_its_path():
         "profiles.physical.only_a: only in the first",
     ]
     assert metric_differences({"x": [1, 2]}, {"x": [1]}) == ["x: 2 entries != 1"]
+
+
+def test_value_count_counts_every_leaf():
+    from vlc.experiments.report import value_count
+
+    assert value_count({"a": [1, 2, {"b": 3}], "c": {"d": None}, "e": "x"}) == 5
