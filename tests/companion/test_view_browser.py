@@ -27,10 +27,15 @@ FLAGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--
 R_MIN = 0.5  # vlc.params physical profile, CommParams.r_min_bit_s_hz (the demo's)
 THIN = "\u2009"  # the page's space between a number and its unit
 
-pytestmark = pytest.mark.skipif(
-    not os.path.exists(CHROMIUM) or importlib.util.find_spec("playwright") is None,
-    reason="needs Debian's chromium at /usr/bin/chromium (scripts/setup.sh --browser installs it; "
-           ".ci/run does) and playwright (the [test] extra)")
+pytestmark = [
+    pytest.mark.skipif(
+        not os.path.exists(CHROMIUM) or importlib.util.find_spec("playwright") is None,
+        reason="needs Debian's chromium at /usr/bin/chromium (scripts/setup.sh --browser installs it; "
+               ".ci/run does) and playwright (the [test] extra)"),
+    # the live tests count the updates reaching the page per wall second (>= 5): with a test of
+    # another worker beside them the view was starved to 4.75 a second once; they run alone
+    pytest.mark.serial,
+]
 
 SAMPLE = """() => ({
   slot: document.getElementById('slot').textContent,
