@@ -429,9 +429,12 @@ def value_count(x: Any) -> int:
     return 1
 
 
-def metric_differences(a: Any, b: Any, where: str = "") -> list[str]:
+def metric_differences(a: Any, b: Any) -> list[str]:
     """Every place where two reports' metrics differ, as `path: a != b` (empty when equal)."""
-    a, b = metrics_of(a), metrics_of(b)
+    return _differences(metrics_of(a), metrics_of(b), "")
+
+
+def _differences(a: Any, b: Any, where: str) -> list[str]:
     if isinstance(a, dict) and isinstance(b, dict):
         out = []
         for k in sorted(set(a) | set(b), key=str):
@@ -439,11 +442,11 @@ def metric_differences(a: Any, b: Any, where: str = "") -> list[str]:
             if k not in a or k not in b:
                 out.append(f"{at}: only in {'the second' if k not in a else 'the first'}")
             else:
-                out += metric_differences(a[k], b[k], at)
+                out += _differences(a[k], b[k], at)
         return out
     if isinstance(a, list) and isinstance(b, list):
         if len(a) != len(b):
             return [f"{where}: {len(a)} entries != {len(b)}"]
-        return [d for i, (x, y) in enumerate(zip(a, b, strict=True)) for d in metric_differences(x, y, f"{where}[{i}]")]
+        return [d for i, (x, y) in enumerate(zip(a, b, strict=True)) for d in _differences(x, y, f"{where}[{i}]")]
     both_nan = isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b)
     return [] if a == b or both_nan else [f"{where}: {a!r} != {b!r}"]
