@@ -415,6 +415,8 @@ async def test_telemetry_written_into_a_dying_connection_is_sent_again(broker):
         link.cut()
         link.restore()
         seen = [json.loads(p)["slot"] for _, p, _ in await watcher]
+        # the subscriber can have the last one before its PUBACK is back at the companion
+        await _until(lambda: tel.stats()["queued"] == 0)
     finally:
         task.cancel()
         link.close()
