@@ -13,8 +13,11 @@ updates and Meta-SAC adapted by K context steps, every training seed's model
 means, 95 % interval over seeds and tasks (`hierarchical_ci`: with 3 seeds the t interval over
 the seed means). Ratios and differences are paired over tasks within a seed.
 
-Usage: python benchmarks/field_adapt.py [--leds 10 20] [--tasks 20] [--task-seed 0] [--seeds 1 2 3] [--ks 0 1 5]
-Writes docs/field_adapt.md and docs/field_adapt.json.
+Usage: python benchmarks/field_adapt.py [--profile field] [--leds 10 20] [--tasks 20] [--task-seed 0] [--seeds 1 2 3]
+[--ks 0 1 5]
+Writes docs/field_adapt.md and docs/field_adapt.json (docs/field_ambient_adapt.* with --profile field-ambient,
+whose models are vlc/models/<algo>_field-ambient_n<N>_k4_s<S>.pt and whose bound is
+docs/field_ambient_bound_seed<S>.json).
 """
 
 from __future__ import annotations
@@ -52,7 +55,7 @@ def run_n(n: int, args: argparse.Namespace) -> dict[str, Any]:
     from vlc.params import profile
 
     torch.set_num_threads(1)
-    p = profile("field").with_(led={"n_leds": n})
+    p = profile(args.profile).with_(led={"n_leds": n})
     t0 = time.perf_counter()
     ts = args.task_seed
     rows: dict[str, list[dict[str, list[float]]]] = {
@@ -61,9 +64,12 @@ def run_n(n: int, args: argparse.Namespace) -> dict[str, Any]:
         "orbit-fit (K = 1)": [evaluate("orbit-fit", p, args.tasks, ts, adapt=1).per_task],
     }
     g_ref = None
-    bound = ROOT / "docs" / ("field_bound.json" if ts == 0 else f"field_bound_seed{ts}.json")
+    stem = args.profile.replace("-", "_") + "_bound"
+    bound = ROOT / "docs" / (f"{stem}.json" if ts == 0 else f"{stem}_seed{ts}.json")
+    if args.profile == "field" and ts != 0:
+        bound = ROOT / "docs" / f"field_bound_seed{ts}.json"
     if not bound.is_file():  # G of task seed 0 as the reference
-        bound = ROOT / "docs" / "field_bound.json"
+        bound = ROOT / "docs" / f"{stem}.json"
     if bound.is_file():
         bts = int(json.loads(bound.read_text())["results"][0].get("task_seed", 0))
         for r in json.loads(bound.read_text())["results"]:
@@ -76,14 +82,14 @@ def run_n(n: int, args: argparse.Namespace) -> dict[str, Any]:
         for k in args.ks:
             runs = []
             for seed in args.seeds:
-                f = MODELS_DIR / f"{algo}_field_n{n}_k4_s{seed}.pt"
+                f = MODELS_DIR / f"{algo}_{args.profile}_n{n}_k4_s{seed}.pt"
                 if finished(f):
                     runs.append(evaluate(str(f), p, args.tasks, ts, adapt=k).per_task)
             if runs:
                 rows[f"{algo} K = {k}"] = runs
         print(f"N={n}: {algo} done ({time.perf_counter() - t0:.0f} s)", flush=True)
     effect = {seed: context_effect(f, p, args.tasks, ts, max(args.ks)) for seed in args.seeds
-              if finished(f := MODELS_DIR / f"meta-sac_field_n{n}_k4_s{seed}.pt")}
+              if finished(f := MODELS_DIR / f"meta-sac_{args.profile}_n{n}_k4_s{seed}.pt")}
     return {"n_leds": n, "rows": rows, "context_effect": effect, "wall_s": time.perf_counter() - t0, "task_seed": ts, "g_ref": g_ref}
 
 
@@ -111,9 +117,10 @@ def context_effect(path: Path, p: Any, n_tasks: int, task_seed: int, k: int = 5)
     out: dict[str, list[float]] = {"phi_norm": [], "model_mse_phi0": [], "model_mse_phik": [], "reward_var": [],
                                    "action_shift": [], "action_shift_max": []}
     for t, r in zip(tasks, recs, strict=True):
-        b = Batch(*(torch.as_tensor(x, dtype=torch.float32) for x in transitions([r], pol.c, n_obs, pol.actor.n_act)))
+        b = Batch(*(torch.as_tensor(x, dtype=torch.float32)
+                    for x in transitions([r], pol.c, n_obs, pol.actor.n_act, feedback=bool(agent.n_fb))))
         phi = torch.as_tensor(adapt_context(agent, b, k, seed=int(t.seed % (2**31))))
-        sup = Batch(*(x[None] for x in b))
+        sup = b.map(lambda x: x[None])
         with torch.no_grad():
             shift = (agent.sac.actor.act_mean(agent.cat(b.obs, phi)) - agent.sac.actor.act_mean(
                 agent.cat(b.obs, torch.zeros_like(phi)))).abs()
@@ -185,6 +192,7 @@ def summarise(res: dict[str, Any], seeds_wanted: int) -> tuple[list[str], dict[s
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--profile", default="field", choices=("field", "field-ambient"))
     ap.add_argument("--leds", type=int, nargs="+", default=[10, 20])
     ap.add_argument("--tasks", type=int, default=20)
     ap.add_argument("--task-seed", type=int, default=0, help="held-out task stream (uav-vlc evaluate --seed)")
@@ -194,7 +202,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     when = f"{dt.datetime.now(dt.UTC):%Y-%m-%d %H:%M} UTC"
     cmd = "python benchmarks/field_adapt.py " + " ".join(argv if argv is not None else sys.argv[1:])
-    lines = ["# Field profile: adaptation between sorties", "", f"Command: `{cmd}`; {when}; 2-core x86_64 Linux.",
+    lines = [f"# Profile {args.profile}: adaptation between sorties", "", f"Command: `{cmd}`; {when}; 2-core x86_64 Linux.",
              "", "Protocol and reading: docs/field.md. Intervals 95 %: learned rows over training seeds and "
              "tasks, one-run rows over tasks (bootstrap).", f"Held-out task seed {args.task_seed}.", ""]
     out: dict[str, Any] = {"command": cmd, "date": when, "results": []}
@@ -204,8 +212,9 @@ def main(argv: list[str] | None = None) -> int:
         lines += ls
         out["results"].append({"n_leds": n, "summary": summ, "per_task": res["rows"], "wall_s": res["wall_s"]})
     args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "field_adapt.json").write_text(json.dumps(out, indent=1))
-    (args.out / "field_adapt.md").write_text("\n".join(lines) + "\n")
+    name = "field_adapt" if args.profile == "field" else args.profile.replace("-", "_") + "_adapt"
+    (args.out / f"{name}.json").write_text(json.dumps(out, indent=1))
+    (args.out / f"{name}.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0
 

@@ -9,13 +9,16 @@ one). The **wind-aware orbit** picks, per bin of the autopilot's wind estimate (
 the circle of best mean return of the training tasks in that bin. The **informed** allocator
 is told each held-out task's conditions: it flies every circle on that task in the MDP with
 its true conditions (CSI draws of a tuning seed, not the scoring one), keeps the best, and
-splits the power robustly for the task's true CSI-error bound instead of the design bound.
+splits the power robustly for the task's true CSI-error bound and noise instead of the design
+ones (the circle is searched with that split too: on ``field-ambient`` a darker sortie lets the
+split reach users from wider circles).
 All are then scored like `uav-vlc evaluate` (held-out tasks, the same CSI draws for every
 allocator). G = 1 - P_tot(informed) / P_tot(tuned orbit), paired over tasks.
 
-Usage: python benchmarks/field_bound.py [--leds 10 20] [--train-tasks 60] [--tasks 20] [--task-seed 0] [--out docs]
+Usage: python benchmarks/field_bound.py [--profile field] [--leds 10 20] [--train-tasks 60] [--tasks 20]
+[--task-seed 0] [--out docs]
 Writes docs/field_bound.md and docs/field_bound.json (``field_bound_seed<S>.*`` for a task seed S other
-than 0: `uav-vlc evaluate --seed S`'s tasks and CSI draws).
+than 0: `uav-vlc evaluate --seed S`'s tasks and CSI draws; ``<profile>_bound*`` for another profile).
 """
 
 from __future__ import annotations
@@ -26,6 +29,7 @@ import json
 import math
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -50,6 +54,11 @@ def wind_bin(task) -> int:  # type: ignore[no-untyped-def]
     return int(np.searchsorted(WIND_BINS, est, side="right") - 1)
 
 
+def label(choice) -> str:  # type: ignore[no-untyped-def]
+    circle, margin = choice
+    return circle.label() + ("" if margin == 0 else f", margin {margin:g} dB")
+
+
 def run_n(n: int, args: argparse.Namespace) -> dict:  # type: ignore[type-arg]
     import torch
 
@@ -59,29 +68,44 @@ def run_n(n: int, args: argparse.Namespace) -> dict:  # type: ignore[type-arg]
         WindAwareOrbit,
         actions_for,
         full_action,
+        margin_raw,
         orbit_grid,
         search,
     )
+    from vlc.env.orbit import margin_floor_db
     from vlc.experiments.evaluate import evaluate_allocators, held_out_tasks
     from vlc.experiments.stats import bootstrap_ci, ratio_ci
     from vlc.params import profile
 
     torch.set_num_threads(1)
-    p = profile("field").with_(led={"n_leds": n})
+    p = profile(args.profile).with_(led={"n_leds": n})
     circles = orbit_grid(p, climbs=CLIMBS)
+    floor = margin_floor_db(p)
+    margins = [m for m in args.margins if m >= floor - 1e-9]
     train = tuning_tasks(p, args.train_tasks)
     held = held_out_tasks(p, args.tasks, args.task_seed)
     t0 = time.perf_counter()
-    tr = search(p, train, actions_for(p, circles, np.zeros(len(train))), seed=1)
+    # the uninformed heuristics choose a fixed margin too (every entry of --margins on every circle)
+    tr_by_m = [search(p, train, actions_for(p, circles, np.full(len(train), margin_raw(m, floor))), seed=1)
+               for m in margins]
+    tr = {k: np.concatenate([r[k] for r in tr_by_m], 1) for k in tr_by_m[0]}
+    choices = [(c, m) for m in margins for c in circles]  # the column order of tr
     tuned = int(np.argmax(tr["return"].mean(0)))
     bins = np.array([wind_bin(t) for t in train])
     by_bin = {}
     for b in range(len(WIND_BINS) - 1):
         sel = bins == b
         by_bin[b] = int(np.argmax(tr["return"][sel].mean(0))) if sel.any() else tuned
-    table = tuple((float(WIND_BINS[b + 1]), circles[by_bin[b]]) for b in range(len(WIND_BINS) - 1))
-    hs = search(p, held, actions_for(p, circles, np.zeros(len(held))), seed=101)  # the informed's tuning draws
-    pick = np.argmax(hs["return"], 1)
+    table = tuple((float(WIND_BINS[b + 1]), choices[by_bin[b]][0]) for b in range(len(WIND_BINS) - 1))
+    table_margin = [margin_raw(choices[by_bin[b]][1], floor) for b in range(len(WIND_BINS) - 1)]
+    told = [p.with_(optics={"csi_error_rel": t.conditions.csi_error_rel},
+                    comm={"noise_var_a2": p.comm.noise_var_a2 * t.conditions.noise_rel}) for t in held]
+    acts = actions_for(p, circles, np.zeros(1))
+    # told params carry the true noise as their sigma^2: the task's own ratio is then 1
+    # (else the environment would scale the noise twice); CSI draws of the informed's own seeds
+    pick = np.array([int(np.argmax(search(pt, [replace(t, conditions=replace(t.conditions, noise_rel=1.0))], acts,
+                                          seed=101 + 1000 * i)["return"][0]))
+                     for i, (pt, t) in enumerate(zip(told, held, strict=True))])
     search_s = time.perf_counter() - t0
 
     def score(allocs: list) -> dict:  # type: ignore[type-arg]
@@ -89,11 +113,11 @@ def run_n(n: int, args: argparse.Namespace) -> dict:  # type: ignore[type-arg]
 
     rows = {
         "greedy": score([GreedyAllocator(p)] * len(held)),
-        "tuned orbit": score([ResidualAllocator(p, full_action(circles[tuned], p), "tuned orbit")] * len(held)),
-        "wind-aware orbit": score([WindAwareOrbit(p, table)] * len(held)),
+        "tuned orbit": score([ResidualAllocator(p, full_action(choices[tuned][0], p, margin_raw(choices[tuned][1], floor)),
+                                                "tuned orbit")] * len(held)),
+        "wind-aware orbit": score([WindAwareOrbit(p, table, table_margin)] * len(held)),
         "informed (circle only)": score([ResidualAllocator(p, full_action(circles[i], p)) for i in pick]),
-        "informed": score([ResidualAllocator(p.with_(optics={"csi_error_rel": t.conditions.csi_error_rel}),
-                                             full_action(circles[i], p)) for t, i in zip(held, pick, strict=True)]),
+        "informed": score([ResidualAllocator(pt, full_action(circles[i], p)) for pt, i in zip(told, pick, strict=True)]),
     }
     base = rows["tuned orbit"]
     summ = {}
@@ -106,9 +130,12 @@ def run_n(n: int, args: argparse.Namespace) -> dict:  # type: ignore[type-arg]
     g = 1.0 - np.mean(rows["informed"]["p_tot"]) / np.mean(base["p_tot"])
     return {"n_leds": n, "circles": len(circles), "train_tasks": len(train), "tasks": len(held),
             "task_seed": int(args.task_seed),
-            "tuned": circles[tuned].label(), "tuned_circle": circles[tuned].__dict__,
-            "wind_aware": {f"{WIND_BINS[b]:g}-{WIND_BINS[b + 1]:g} m/s": circles[i].label() for b, i in by_bin.items()},
+            "margins_db": margins,
+            "tuned": label(choices[tuned]), "tuned_circle": choices[tuned][0].__dict__,
+            "tuned_margin_db": choices[tuned][1],
+            "wind_aware": {f"{WIND_BINS[b]:g}-{WIND_BINS[b + 1]:g} m/s": label(choices[i]) for b, i in by_bin.items()},
             "wind_aware_table": [[u if math.isfinite(u) else None, c.__dict__] for u, c in table],
+            "wind_aware_margins_db": [choices[by_bin[b]][1] for b in range(len(WIND_BINS) - 1)],
             "informed_picks": [circles[i].label() for i in pick], "search_s": search_s,
             "G": float(g), "rows": summ, "per_task": rows}
 
@@ -117,17 +144,25 @@ def main(argv: list[str] | None = None) -> int:
     from vlc.experiments.stats import fmt_interval
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--profile", default="field", choices=("field", "field-ambient"))
     ap.add_argument("--leds", type=int, nargs="+", default=[10, 20])
     ap.add_argument("--train-tasks", type=int, default=60)
+    ap.add_argument("--margins", type=float, nargs="+", default=None,
+                    help="SINR margins [dB] the tuned and wind-aware orbits choose from (default: 0 on field, "
+                         "0 -3 -6 -10 -15 -20 on field-ambient; those below the profile's margin floor are dropped)")
     ap.add_argument("--tasks", type=int, default=20)
     ap.add_argument("--task-seed", type=int, default=0, help="held-out task stream (uav-vlc evaluate --seed)")
     ap.add_argument("--out", type=Path, default=ROOT / "docs")
     args = ap.parse_args(argv)
-    stem = "field_bound" if args.task_seed == 0 else f"field_bound_seed{args.task_seed}"
+    if args.margins is None:
+        args.margins = [0.0] if args.profile == "field" else [0.0, -3.0, -6.0, -10.0, -15.0, -20.0]
+    stem = args.profile.replace("-", "_") + "_bound" + ("" if args.task_seed == 0 else f"_seed{args.task_seed}")
+    if args.profile == "field" and args.task_seed != 0:
+        stem = f"field_bound_seed{args.task_seed}"  # the committed name
     when = f"{dt.datetime.now(dt.UTC):%Y-%m-%d %H:%M} UTC"
     out = {"command": "python benchmarks/field_bound.py " + " ".join(argv if argv is not None else sys.argv[1:]),
            "date": when, "results": [run_n(n, args) for n in args.leds]}
-    lines = ["# Field profile: the bound before learning", "",
+    lines = [f"# Profile {args.profile}: the bound before learning", "",
              f"Command: `{out['command']}`; {when}; 2-core x86_64 Linux.", "",
              "See docs/field.md for the conditions and the protocol. Intervals: 95 % bootstrap over the "
              f"{args.tasks} held-out tasks of task seed {args.task_seed} (no training seed is involved; the ratio to the tuned orbit is paired).", ""]

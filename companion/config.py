@@ -99,8 +99,8 @@ class MissionConfig:
         s = "mission"
         if self.stop_action not in ("land", "handover"):
             raise _err(s, "stop_action", "must be 'land' or 'handover'", self.stop_action)
-        if self.profile not in ("physical", "paper", "field"):
-            raise _err(s, "profile", "must be 'physical', 'paper' or 'field'", self.profile)
+        if self.profile not in ("physical", "paper", "field", "field-ambient"):
+            raise _err(s, "profile", "must be 'physical', 'paper', 'field' or 'field-ambient'", self.profile)
         for k in ("n_leds", "n_users"):
             if getattr(self, k) < 0:
                 raise _err(s, k, "must be >= 0 (0 = profile default)", getattr(self, k))

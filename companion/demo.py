@@ -39,7 +39,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--speedup", type=positive_float, default=DEFAULT_SPEEDUP, metavar="X",
                    help=f"sim time runs X times wall time (default {DEFAULT_SPEEDUP:g})")
     p.add_argument("--policy", type=policy_spec, default="meta-sac", help="FILE | meta-sac | sac | greedy | random")
-    p.add_argument("--profile", choices=("physical", "paper", "field"), default="physical")
+    p.add_argument("--profile", choices=("physical", "paper", "field", "field-ambient"), default="physical")
     p.add_argument("--seed", type=int, default=0, help="seed of the simulated users")
     p.add_argument("--lockstep", action="store_true",
                    help="deterministic: mission time in lock-step with the mock (same --seed, same "
@@ -194,7 +194,7 @@ async def _demo_flight(args: argparse.Namespace, out: Path, reserve: Any) -> tup
     planner = build_planner(params, cfg.mission.planner_horizon_slots, cfg.mission.tracking_margin,
                             accel_margin=cfg.safety.accel_margin)
     users = SimulatedUsers(params, seed=cfg.mission.seed, csi_draw=getattr(args, "csi_draw", 0),
-                           conditions=field_conditions(getattr(args, "field_seed", None)))
+                           conditions=field_conditions(getattr(args, "field_seed", None), args.profile))
     lockstep = bool(getattr(args, "lockstep", False))
     speedup = 1.0 if lockstep else args.speedup
     field_args: list[str] = []
@@ -290,20 +290,21 @@ def config_overrides(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
     without ``--config``) the home tolerance is ``landing.FIELD_HOME_TOLERANCE_M``."""
     mission: dict[str, Any] = {"profile": args.profile, "n_leds": args.leds, "n_users": args.users,
                                "n_slots": args.slots, "policy": args.policy, "seed": args.seed, "auto_arm": True}
-    if args.config is None and (args.profile == "field" or getattr(args, "field_seed", None) is not None):
+    if args.config is None and (args.profile.startswith("field") or getattr(args, "field_seed", None) is not None):
         from companion.landing import FIELD_HOME_TOLERANCE_M
         mission["home_tolerance_m"] = FIELD_HOME_TOLERANCE_M  # the autopilot's LAND in the gusts
     return {"mission": mission}
 
 
-def field_conditions(field_seed: int | None) -> Any:
-    """``--field-seed S``: the conditions of field-profile task S (else None: the task's own)."""
+def field_conditions(field_seed: int | None, profile_name: str = "field") -> Any:
+    """``--field-seed S``: the conditions of task S of the field profile flown (``field-ambient``
+    when it is that one, else ``field``); else None: the task's own."""
     if field_seed is None:
         return None
     from vlc.field import sample_conditions
     from vlc.params import profile
 
-    return sample_conditions(field_seed, profile("field"))
+    return sample_conditions(field_seed, profile(profile_name if profile_name.startswith("field") else "field"))
 
 
 def run(args: argparse.Namespace) -> int:

@@ -261,7 +261,8 @@ class SlotLoop:
         h_true = ch.h_true if ch.h_true is not None else ch.h_hat
         try:
             m = evaluate_slot(h_true, ch.h_hat, w, mask, i_dc, c.params, pos_m=pos, vel_m_s=vel,
-                              prev_vel_m_s=self._prev_vel, order=alloc.sic_order)
+                              prev_vel_m_s=self._prev_vel, order=alloc.sic_order,
+                              noise_rel=getattr(ch, "noise_rel", None) if ch.h_true is not None else None)
         except (ValueError, TypeError) as exc:
             log.warning("slot scoring failed: %s", exc)
             return None

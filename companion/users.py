@@ -40,6 +40,7 @@ class SlotChannel:
     h_true: np.ndarray | None
     h_hat: np.ndarray
     user_pos_m: np.ndarray | None
+    noise_rel: float | None = None  # the receivers' noise over the design sigma^2 (field-ambient), None: 1
 
 
 class SimulatedUsers:
@@ -66,6 +67,8 @@ class SimulatedUsers:
         self.led_dirs = led_directions(params.led.n_leds, params.optics.led_tilt_deg)
         self._optics = (replace(params.optics, csi_error_rel=float(self.conditions.csi_error_rel))
                         if self.conditions is not None else params.optics)
+        rel = None if self.conditions is None else float(self.conditions.noise_rel)
+        self.noise_rel = None if rel is None or rel == 1.0 else rel  # scored with the receivers' true noise
 
     def channel(self, slot: int, uav_pos_m: np.ndarray) -> SlotChannel:
         from vlc.channel import estimate, los_gain
@@ -73,7 +76,7 @@ class SimulatedUsers:
         users = self.task.user_positions_at(slot)
         h = los_gain(np.asarray(uav_pos_m, float), users, self.led_dirs, self.params.optics)
         h_hat = estimate(h, self.rng, self._optics)
-        return SlotChannel(np.asarray(h), np.asarray(h_hat), users)
+        return SlotChannel(np.asarray(h), np.asarray(h_hat), users, self.noise_rel)
 
     def at_position(self, ch: SlotChannel, uav_pos_m: np.ndarray) -> SlotChannel:
         """``ch`` (this slot's channel) with the vehicle at another position: the same users
@@ -87,7 +90,7 @@ class SimulatedUsers:
         with np.errstate(divide="ignore", invalid="ignore"):
             u = np.where(mag > 0, (ch.h_hat - ch.h_true) / (delta * mag), 0.0) if delta > 0 else 0.0
         h = np.asarray(los_gain(np.asarray(uav_pos_m, float), ch.user_pos_m, self.led_dirs, self.params.optics))
-        return SlotChannel(h, h + delta * np.abs(h) * u, ch.user_pos_m)
+        return SlotChannel(h, h + delta * np.abs(h) * u, ch.user_pos_m, ch.noise_rel)
 
 
 _MAX_PAYLOAD = 4096

@@ -127,7 +127,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "(its ts1 = the sim time to reach, ns): the companion's lock-step mode")
     parser.add_argument("--home", type=_home, default=DEFAULT_HOME, metavar="LAT,LON,ALT",
                         help="home (deg, deg, m AMSL); LOCAL_NED origin (default %(default)s)")
-    parser.add_argument("--profile", choices=("physical", "paper", "field"), default="physical",
+    parser.add_argument("--profile", choices=("physical", "paper", "field", "field-ambient"), default="physical",
                         help="vlc.params profile whose rotor drives the battery (default physical)")
     parser.add_argument("--battery-capacity-wh", type=_positive, default=74.0, metavar="WH",
                         help="usable pack energy in Wh (default 74 = 4S 5000 mAh)")

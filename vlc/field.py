@@ -12,7 +12,9 @@ Per task (one integer seed, :func:`sample_conditions`):
 - the autopilot's wind estimate: the steady wind plus a constant error (the estimate is
   observable, its error is not);
 - the CSI-error level delta_csi of this sortie (the profile's ``optics.csi_error_rel`` is
-  the design bound the baselines' margins assume).
+  the design bound the baselines' margins assume);
+- the receivers' noise variance relative to the design ``comm.noise_var_a2`` (ambient light:
+  the shot noise of the background photocurrent, docs/field.md; 1 on the ``field`` profile).
 
 Propulsion in wind is Zeng's model (vlc/power.py) evaluated at the airspeed (ground
 velocity minus wind) for the blade-profile and parasite terms, with the induced term on
@@ -72,7 +74,8 @@ class FieldConditions:
     the along-wind gust's standard deviation and correlation time (the cross-wind gust has
     the same deviation and half the time, Dryden's L_v = L_u / 2); wind_estimate_error_m_s:
     what the autopilot's wind estimate is off by (estimate = steady wind + error);
-    csi_error_rel: this sortie's delta_csi (|e_nk| <= delta |h_nk|).
+    csi_error_rel: this sortie's delta_csi (|e_nk| <= delta |h_nk|); noise_rel: the receivers'
+    noise variance over the design sigma^2 (ambient light; 1.0 in records written before it).
     """
 
     seed: int
@@ -83,6 +86,7 @@ class FieldConditions:
     gust_tau_s: float
     wind_estimate_error_m_s: tuple[float, float]
     csi_error_rel: float
+    noise_rel: float = 1.0
 
     def __post_init__(self) -> None:
         if isinstance(self.seed, bool) or not isinstance(self.seed, int | np.integer):
@@ -105,6 +109,8 @@ class FieldConditions:
                 raise ValueError(f"FieldConditions.{name} must be > 0, got {getattr(self, name)!r}")
         if not 0 <= self.csi_error_rel < 1:
             raise ValueError(f"FieldConditions.csi_error_rel must be in [0, 1), got {self.csi_error_rel!r}")
+        if not self.noise_rel > 0:
+            raise ValueError(f"FieldConditions.noise_rel must be > 0, got {self.noise_rel!r}")
 
     # -- wind
     @cached_property
@@ -173,7 +179,7 @@ class FieldConditions:
         unknown = sorted(set(d) - names)
         if unknown:
             raise ValueError(f"unknown field condition {unknown[0]!r}")
-        missing = sorted(names - set(d))
+        missing = sorted(names - set(d) - {"noise_rel"})  # noise_rel: 1.0 before ambient light
         if missing:
             raise ValueError(f"field conditions lack {missing[0]!r}")
         kw = dict(d)
@@ -198,7 +204,9 @@ def sample_conditions(seed: int, params: SystemParams) -> FieldConditions:
     - gusts from :func:`dryden_gust` at the profile's home altitude (sigma, tau), the
       standard deviation scaled by gust_scale;
     - wind-estimate error normal with wind_estimate_std_m_s per axis;
-    - delta_csi uniform in csi_error_rel (min, max).
+    - delta_csi uniform in csi_error_rel (min, max);
+    - the noise ratio log-uniform in noise_rel (min, max), drawn last (a degenerate range draws
+      nothing, so the field profile's tasks are those drawn before it existed).
 
     Drawn from numpy's generator seeded ``[seed, 20]``: apart from the users' draw of
     :func:`vlc.env.tasks.sample_task`, so the field profile's tasks have the physical
@@ -225,9 +233,12 @@ def sample_conditions(seed: int, params: SystemParams) -> FieldConditions:
     sigma, tau = dryden_gust(speed, params.flight.home_m[2])
     err = g.normal(0.0, tp.wind_estimate_std_m_s, 2) if tp.wind_estimate_std_m_s > 0 else np.zeros(2)
     csi = float(g.uniform(*tp.csi_error_rel))
+    lo, hi = tp.noise_rel
+    noise = float(math.exp(g.uniform(math.log(lo), math.log(hi)))) if lo < hi else float(lo)
     return FieldConditions(seed=int(seed), payload_kg=payload, drag_area_m2=drag, wind_mean_m_s=mean,
                            gust_std_m_s=sigma * tp.gust_scale, gust_tau_s=tau,
-                           wind_estimate_error_m_s=(float(err[0]), float(err[1])), csi_error_rel=csi)
+                           wind_estimate_error_m_s=(float(err[0]), float(err[1])), csi_error_rel=csi,
+                           noise_rel=noise)
 
 
 # ----------------------------------------------------------------------------- propulsion

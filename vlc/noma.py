@@ -111,8 +111,11 @@ def _stable_positions(key: Any) -> Any:
 
 
 def sinr(h_true: Any, precoder_a: Any, led_mask: Any, comm: CommParams, optics: OpticsParams,
-         order: Any = None, h_hat: Any = None, *, validate: bool = True) -> Any:
+         order: Any = None, h_hat: Any = None, *, validate: bool = True, noise_rel: Any = None) -> Any:
     """Per-user SINR [..., K] (linear), see the module docstring; ``sic_check`` honoured.
+
+    ``noise_rel`` [...] (or a number): the receivers' noise variance of this slot relative to
+    ``comm.noise_var_a2`` (the field profile's ambient light, vlc/field.py); None is 1.
 
     numpy, and torch with ``sic_check``: users are first permuted into decoding order, so
     that "the streams after user k" is the fixed strict upper triangle of the sorted [K, K]
@@ -146,7 +149,11 @@ def sinr(h_true: Any, precoder_a: Any, led_mask: Any, comm: CommParams, optics: 
     c = (optics.responsivity_a_per_w * optics.eo_efficiency_w_per_a) ** 2
     # work in units of the noise: s = sqrt(c) h^T w / sigma, so s^2 is an SNR (this also keeps
     # float32 squares of ~1e-9 A amplitudes out of the denormal range)
-    amp = math.sqrt(c / comm.noise_var_a2)
+    amp: Any = math.sqrt(c / comm.noise_var_a2)
+    if noise_rel is not None:  # sigma'^2 = noise_rel sigma^2: the amplitudes in units of sigma'
+        rel = noise_rel if is_torch(noise_rel) or not tm else torch.as_tensor(noise_rel, dtype=w.dtype)
+        amp = amp / (rel ** 0.5 if tm else np.sqrt(np.asarray(rel, dtype=float)))
+        amp = amp[..., None, None] if getattr(amp, "ndim", 0) else amp
     noise = 1.0
     k = shape_of(h_true)[-2]
     if by_position:
@@ -191,7 +198,7 @@ def sinr(h_true: Any, precoder_a: Any, led_mask: Any, comm: CommParams, optics: 
     return out
 
 
-def _sinr_by_position(h_true: Any, w: Any, amp: float, pos: Any) -> Any:
+def _sinr_by_position(h_true: Any, w: Any, amp: Any, pos: Any) -> Any:
     """The SINR without ``sic_check`` in user index (torch): with the cross gains
     S = sqrt(c) h W / sigma [..., K, K] and the decoding position pos_k of every user,
     SINR_k = S_kk^2 / (sum_{i: pos_i > pos_k} S_ki^2 + 1). The same sums as the sorted form
@@ -218,14 +225,15 @@ def _lower(k: int, device: Any) -> Any:
 
 
 def rates(h_true: Any, precoder_a: Any, led_mask: Any, comm: CommParams, optics: OpticsParams,
-          order: Any = None, h_hat: Any = None, *, validate: bool = True) -> Any:
+          order: Any = None, h_hat: Any = None, *, validate: bool = True, noise_rel: Any = None) -> Any:
     """Per-user achievable rates [..., K] in bit/s/Hz.
 
     h_true: [..., K, N] true gains (the rate is scored on them); precoder_a: [..., N, K] A;
     led_mask: [..., N] 0/1 or bool; order: [..., K] SIC order (position -> user), or None
-    to order by ascending effective gain on ``h_hat`` (on ``h_true`` when h_hat is None).
+    to order by ascending effective gain on ``h_hat`` (on ``h_true`` when h_hat is None);
+    ``noise_rel``: see :func:`sinr`.
     """
-    q = sinr(h_true, precoder_a, led_mask, comm, optics, order, h_hat, validate=validate)
+    q = sinr(h_true, precoder_a, led_mask, comm, optics, order, h_hat, validate=validate, noise_rel=noise_rel)
     xp = xp_of(q)
     if comm.rate_model == "imdd":
         return 0.5 * xp.log2(1.0 + _IMDD_FACTOR * q)

@@ -19,7 +19,7 @@ from dataclasses import dataclass, field, fields, replace
 from typing import Any, Literal
 
 RateModel = Literal["shannon", "imdd"]
-PROFILES = ("physical", "paper", "field")
+PROFILES = ("physical", "paper", "field", "field-ambient")
 
 
 def _check_finite(obj: Any) -> None:
@@ -260,6 +260,9 @@ class FieldRanges:
     gust_scale: float = 1.0  # factor on the Dryden low-altitude gust intensity
     wind_estimate_std_m_s: float = 0.5  # autopilot wind-estimate error per axis (normal)
     csi_error_rel: tuple[float, float] = (0.01, 0.15)  # this sortie's delta_csi, uniform
+    # the receivers' noise variance relative to comm.noise_var_a2 (ambient light), log-uniform;
+    # (1, 1): the design noise on every sortie (the field profile), field-ambient: docs/field.md
+    noise_rel: tuple[float, float] = (1.0, 1.0)
 
     def __post_init__(self) -> None:
         _check_finite(self)
@@ -273,6 +276,10 @@ class FieldRanges:
             if not 0 < lo <= hi or (name == "csi_error_rel" and hi >= 1):
                 raise ValueError(f"FieldRanges.{name} must be 0 < min <= max"
                                  f"{' < 1' if name == 'csi_error_rel' else ''}, got {getattr(self, name)!r}")
+        lo, hi = self.noise_rel
+        if not 0 < lo <= hi <= 1:
+            raise ValueError(f"FieldRanges.noise_rel must be 0 < min <= max <= 1 (the design noise is the "
+                             f"brightest sortie's), got {self.noise_rel!r}")
 
 
 @dataclass(frozen=True)
@@ -381,6 +388,16 @@ def field_profile() -> SystemParams:
                         field_ranges=ranges)
 
 
+def field_ambient_profile() -> SystemParams:
+    """The field profile with the receivers' ambient light drawn per sortie as well
+    (docs/field.md, "ambient light"): the noise variance is ``noise_rel`` x the design
+    ``comm.noise_var_a2`` (the brightest sortie), log-uniform over 20 dB; the baselines'
+    robust split still assumes the design noise."""
+    ranges = FieldRanges(noise_rel=(0.01, 1.0))
+    return SystemParams(name="field-ambient", optics=OpticsParams(csi_error_rel=ranges.csi_error_rel[1]),
+                        field_ranges=ranges)
+
+
 def profile(name: str = "physical") -> SystemParams:
     """Return the named profile; a bad name is a one-line ``ValueError``."""
     if name == "physical":
@@ -389,4 +406,6 @@ def profile(name: str = "physical") -> SystemParams:
         return paper()
     if name == "field":
         return field_profile()
+    if name == "field-ambient":
+        return field_ambient_profile()
     raise ValueError(f"unknown profile {name!r}; choose one of {', '.join(PROFILES)}")

@@ -105,7 +105,8 @@ def _validate_slot(h_true: Any, h_hat: Any, i_dc_a: Any, params: SystemParams, k
 def evaluate_slot(h_true: Any, h_hat: Any, precoder_a: Any, led_mask: Any, i_dc_a: Any,
                   params: SystemParams, *, speed_m_s: Any = None, pos_m: Any = None,
                   vel_m_s: Any = None, prev_vel_m_s: Any = None, next_pos_m: Any = None,
-                  order: Any = None, p_prop_w: Any = None, validate: bool = True) -> SlotMetrics:
+                  order: Any = None, p_prop_w: Any = None, noise_rel: Any = None,
+                  validate: bool = True) -> SlotMetrics:
     """Score one slot's decision.
 
     h_true, h_hat: [..., K, N] true and estimated gains; precoder_a: [..., N, K] A;
@@ -116,6 +117,8 @@ def evaluate_slot(h_true: Any, h_hat: Any, precoder_a: Any, led_mask: Any, i_dc_
     order: [..., K] SIC order to use instead of sorting on h_hat (e.g. the oracle's).
     p_prop_w: [...] the slot's propulsion power when the caller has it (the field profile's
     airspeed in wind, vlc/field.py), instead of Zeng's P(speed) with ``params.rotor``.
+    noise_rel: [...] the receivers' noise variance relative to ``comm.noise_var_a2`` (the
+    field profile's ambient light, vlc/field.py); None is 1.
     """
     kw = {"speed_m_s": speed_m_s, "pos_m": pos_m, "vel_m_s": vel_m_s,
           "prev_vel_m_s": prev_vel_m_s, "next_pos_m": next_pos_m}
@@ -137,7 +140,7 @@ def evaluate_slot(h_true: Any, h_hat: Any, precoder_a: Any, led_mask: Any, i_dc_
     xp = xp_of(h_true)
 
     r = noma.rates(h_true, precoder_a, mask, comm, params.optics, order=order, h_hat=h_hat,
-                   validate=validate)
+                   validate=validate, noise_rel=cv(noise_rel))
     sum_rate = r.sum(-1)
     n_active = mask.sum(-1)
     p_led = led_power_w(precoder_a, mask, i_dc_a, led)

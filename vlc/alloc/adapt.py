@@ -8,7 +8,9 @@ them, vlc/alloc/types.py ``Allocation.policy_input`` / ``action_raw``):
 - ``action_raw`` [D]: its raw action,
 - ``p_prop_measured_w``: the propulsion power measured from battery telemetry over the slot,
 - ``p_led_w``, ``p_cir_w``: the slot's LED and circuit power,
-- ``violation`` [9] (C1..C9, vlc/system.py) and ``feasible``.
+- ``violation`` [9] (C1..C9, vlc/system.py) and ``feasible``;
+- ``rates_bit_s_hz`` [K], the users' rates, for a policy whose reward model predicts the
+  receivers' feedback (vlc.env.spaces.receiver_feedback; field-ambient Meta-SAC).
 
 The reward is the MDP's (vlc/env/reward.py) of P_tot = p_prop_measured + p_led + p_cir:
 what the vehicle really drew, not the nominal model. The next observation is the next slot's
@@ -33,7 +35,7 @@ from typing import Any
 import numpy as np
 
 from vlc.env.reward import INFEASIBLE_GAP
-from vlc.env.spaces import EnvConstants
+from vlc.env.spaces import EnvConstants, receiver_feedback
 
 RECORD_KEYS = ("policy_input", "action_raw", "p_prop_measured_w", "p_led_w", "p_cir_w", "violation", "feasible")
 
@@ -77,9 +79,10 @@ def _floats(v: Any, where: str) -> np.ndarray:
         raise AdaptError(f"{where}: non-finite or malformed values") from None
 
 
-def transitions(sorties: Sequence[Sequence[Mapping[str, Any]]], c: EnvConstants, n_obs: int, n_act: int
-                ) -> tuple[np.ndarray, ...]:
-    """(obs [S, O], act [S, D], reward [S], next_obs [S, O], done [S]) of the sorties' records.
+def transitions(sorties: Sequence[Sequence[Mapping[str, Any]]], c: EnvConstants, n_obs: int, n_act: int,
+                feedback: bool = False) -> tuple[np.ndarray, ...]:
+    """(obs [S, O], act [S, D], reward [S], next_obs [S, O], done [S]) of the sorties' records,
+    and with ``feedback`` the receivers' feedback [S, K] of their ``rates_bit_s_hz``.
 
     Records are paired by slot number (``slot``; the position in the sortie's list where a
     record has none): slot l's next observation is slot l + 1's input. A transition whose next
@@ -125,11 +128,18 @@ def transitions(sorties: Sequence[Sequence[Mapping[str, Any]]], c: EnvConstants,
             if nxt.shape != (n_obs,) or not np.all(np.isfinite(nxt)):
                 raise AdaptError(f"sortie {si} slot {slot + 1}: non-finite or malformed values")
             rew = float(reward_np(np.array([p_tot]), viol[None], np.array([bool(r["feasible"])]), c)[0])
-            rows.append((x, np.clip(a, -1.0, 1.0), np.array(rew), nxt, np.array(float(last))))
+            row: tuple[np.ndarray, ...] = (x, np.clip(a, -1.0, 1.0), np.array(rew), nxt, np.array(float(last)))
+            if feedback:
+                rates = _floats(r.get("rates_bit_s_hz"), where)
+                if rates.shape != (c.n_users,) or not np.all(np.isfinite(rates)):
+                    raise AdaptError(f"{where}: rates_bit_s_hz must be {c.n_users} finite numbers, "
+                                     f"got {r.get('rates_bit_s_hz')!r}")
+                row = (*row, receiver_feedback(rates, c))
+            rows.append(row)
     if not rows:
         raise AdaptError("no measured slot decided by the policy (with its next slot) in these sorties: "
                          "nothing to adapt on")
-    return tuple(np.stack([r[j] for r in rows]) for j in range(5))
+    return tuple(np.stack([r[j] for r in rows]) for j in range(len(rows[0])))
 
 
 def context_agent(pol: Any) -> Any:
@@ -147,7 +157,8 @@ def context_agent(pol: Any) -> Any:
     kw: dict[str, Any] = {k: (tuple(v) if isinstance(v, list) else v) for k, v in rec.items() if k in names}
     cfg = CaviaConfig(hidden=pol.hidden, action_mode=pol.action_mode, context_dim=len(pol.context), **kw)
     n_obs = int(pol.actor.trunk[0].in_features) - len(pol.context)
-    agent = ContextAgent(n_obs, pol.actor.n_act, cfg)
+    last = [v for k, v in pol.extra["reward_model"].items() if k.endswith("weight")][-1]
+    agent = ContextAgent(n_obs, pol.actor.n_act, cfg, n_fb=int(last.shape[0]) - 1)
     agent.sac.actor.load_state_dict(pol.actor.state_dict())
     agent.sac.critic.load_state_dict(pol.critic_state)
     agent.sac.critic_target.load_state_dict(pol.critic_state)
@@ -177,7 +188,7 @@ def finetune_sac(agent: Any, data: tuple[Any, ...], steps: int, seed: int = 0, b
         torch.manual_seed(int(seed))
         for _ in range(int(steps)):
             idx = torch.randint(0, b.obs.shape[0], (min(batch_size, b.obs.shape[0]),), generator=gen)
-            a.update(Batch(*(x[idx] for x in b)))
+            a.update(b.map(lambda x, idx=idx: x[idx]))
     return a
 
 
@@ -196,13 +207,14 @@ def adapt_policy(policy: Any, sorties: Sequence[Sequence[Mapping[str, Any]]], *,
         raise AdaptError(f"steps must be >= 0, got {steps}")
     n_ctx = 0 if pol.context is None else len(pol.context)
     n_obs = int(pol.actor.trunk[0].in_features) - n_ctx
-    arrays = transitions(sorties, pol.c, n_obs, pol.actor.n_act)
+    agent_c = context_agent(pol) if pol.context is not None else None
+    arrays = transitions(sorties, pol.c, n_obs, pol.actor.n_act, feedback=bool(agent_c is not None and agent_c.n_fb))
     data = tuple(torch.as_tensor(x, dtype=torch.float32) for x in arrays)
     info = {**pol.meta, "adapted": {"steps": int(steps), "seed": int(seed), "slots": len(arrays[0]),
                                     "sorties": len(sorties), "from": str(pol.meta.get("path", ""))}}
     info.pop("path", None)
-    if pol.context is not None:
-        agent = context_agent(pol)
+    if agent_c is not None:
+        agent = agent_c
         with torch.random.fork_rng():
             torch.manual_seed(int(seed))
             phi = adapt_context(agent, Batch(*data), steps, seed=seed)

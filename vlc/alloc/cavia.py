@@ -12,7 +12,12 @@ no clipping, no fixed norm). ``inner_loss="reward"`` (default): L_in is the rewa
 squared error on the support transitions; what differs between tasks here is what the
 rewards say (the power the vehicle measured, the point's distance to its goal), so this is
 the task identification the context needs, as in CAVIA's supervised inner loop (and as the
-reward decoders of VariBAD / PEARL). ``inner_loss="td"``: L_in is the critics' Bellman loss
+reward decoders of VariBAD / PEARL). With ``feedback`` (the ``field-ambient`` profile) the
+reward model also predicts the receivers' feedback of each slot (the users' SINR over their
+target, :func:`vlc.env.spaces.receiver_feedback`), which the environment reports in
+``info["feedback"]`` and a flown sortie records as its rates: the rewards of a sortie whose
+users were all served do not depend on the receivers' noise, their SINRs do, so this is how
+a sortie's ambient light reaches the context. ``inner_loss="td"``: L_in is the critics' Bellman loss
 with the targets from the adapted networks (the actor and the target critics at phi_i).
 The support is one mission of the task (what a vehicle has after one sortie); the *query* is
 a later mission of the same task, flown with the context adapted on the support (the second
@@ -63,6 +68,13 @@ class CaviaConfig(SACConfig):
     learn_inner_lr: bool = True
     inner_loss: str = "reward"  # "reward": the reward model's error; "td": the critics' Bellman loss
     model_hidden: tuple[int, ...] = (64, 64)  # the reward model's layers
+    # the reward model also predicts the receivers' feedback of each slot (vlc.env.spaces.receiver_feedback)
+    # when the environment reports it: the support's SINRs, not only its rewards, reach the context
+    feedback: bool = False
+    # where the trust region holds the actor to its warm-start clone: "every-context" (at phi = 0
+    # and at the adapted phi, the default) or "unadapted" (at phi = 0 only: the adapted policy
+    # may leave the clone where its critics say so)
+    trust_region: str = "every-context"
     updates_per_step: int = 2
 
     def __post_init__(self) -> None:
@@ -75,6 +87,8 @@ class CaviaConfig(SACConfig):
             raise ValueError(f"CaviaConfig.task_missions must be >= 2 (support and query), got {self.task_missions}")
         if self.inner_steps < 0 or not self.inner_lr > 0:
             raise ValueError("CaviaConfig.inner_steps must be >= 0 and inner_lr > 0")
+        if self.trust_region not in ("every-context", "unadapted"):
+            raise ValueError(f"CaviaConfig.trust_region must be 'every-context' or 'unadapted', got {self.trust_region!r}")
         if self.inner_loss not in ("reward", "td"):
             raise ValueError(f"CaviaConfig.inner_loss must be 'reward' or 'td', got {self.inner_loss!r}")
         if self.meta_batch > self.n_tasks * self.generations:
@@ -84,10 +98,12 @@ class CaviaConfig(SACConfig):
 class ContextAgent:
     """A :class:`SACAgent` on inputs ``[obs, phi]`` plus the learned inner step ``beta``."""
 
-    def __init__(self, n_obs: int, n_act: int, cfg: CaviaConfig) -> None:
+    def __init__(self, n_obs: int, n_act: int, cfg: CaviaConfig, n_fb: int = 0) -> None:
+        """``n_fb``: feedback entries the reward model predicts beside the reward (0: none)."""
         self.cfg, self.n_obs, self.n_act, self.dim = cfg, n_obs, n_act, cfg.context_dim
+        self.n_fb = int(n_fb)
         self.sac = SACAgent(n_obs + cfg.context_dim, n_act, cfg)
-        self.reward_model = mlp(2 * n_obs + n_act + cfg.context_dim, 1, cfg.model_hidden)
+        self.reward_model = mlp(2 * n_obs + n_act + cfg.context_dim, 1 + self.n_fb, cfg.model_hidden)
         self.log_beta = torch.full((cfg.context_dim,), float(np.log(cfg.inner_lr)), requires_grad=cfg.learn_inner_lr)
         extra = [self.log_beta] if cfg.learn_inner_lr else []
         self.model_opt = torch.optim.Adam([*self.reward_model.parameters(), *extra], lr=cfg.critic_lr)
@@ -129,9 +145,16 @@ class ContextAgent:
         return ((q1 - y) ** 2).mean(-1) + ((q2 - y) ** 2).mean(-1)
 
     def reward_loss(self, b: Batch, phi: torch.Tensor) -> torch.Tensor:
-        """The reward model's squared error per task [...] (mean over the batch axis)."""
+        """The reward model's squared error per task [...] (mean over the batch axis); with
+        feedback, plus its mean squared error on the K feedback entries."""
         x = torch.cat([self.cat(b.obs, phi), b.act, b.next_obs], -1)
-        return ((self.reward_model(x).squeeze(-1) - b.rew) ** 2).mean(-1)
+        out = self.reward_model(x)
+        loss = ((out[..., 0] - b.rew) ** 2).mean(-1)
+        if self.n_fb:
+            if b.fb is None:
+                raise ValueError("this reward model predicts the receivers' feedback: the batch has none")
+            loss = loss + ((out[..., 1:] - b.fb) ** 2).mean(-1).mean(-1)
+        return loss
 
     def inner_loss(self, sup: Batch, phi: torch.Tensor, gen: torch.Generator | None) -> torch.Tensor:
         """L_in per task [T] at ``phi`` (see the module docstring)."""
@@ -154,15 +177,15 @@ class ContextAgent:
                 phi = phi.detach().requires_grad_(True)
         return phi if create_graph else phi.detach()
 
-    def actor_loss(self, obs: torch.Tensor, phi: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """SAC's actor loss at context phi; the trust region is the warm-start clone at phi = 0
-        (the demonstrator, whatever the context: adaptation moves within it)."""
+    def actor_loss(self, obs: torch.Tensor, phi: torch.Tensor, trust: bool = True) -> tuple[torch.Tensor, torch.Tensor]:
+        """SAC's actor loss at context phi; with ``trust`` the trust region: the warm-start clone
+        at phi = 0 (the demonstrator, whatever the context)."""
         x = self.cat(obs, phi)
         a, logp, mean = self.sac.actor(x)
         q1, q2 = self.sac.critic(x, a)
         qmin = torch.minimum(q1, q2)
         bc = torch.zeros(())
-        if self.sac.reference is not None and self.cfg.bc_weight > 0:
+        if trust and self.sac.reference is not None and self.cfg.bc_weight > 0:
             with torch.no_grad():
                 ref = self.sac.reference.act_mean(self.cat(obs, torch.zeros_like(phi)))
             bc = self.cfg.bc_weight * ((mean - ref) ** 2).sum(-1).mean()
@@ -189,7 +212,7 @@ class ContextAgent:
         out = {"loss/critic": lc.item(), "loss/reward_model": lm.item(), "beta": float(self.beta.detach().mean()),
                "phi_norm": float(phi.detach().norm(dim=-1).mean())}
         if actor:
-            la_q, logp_q = self.actor_loss(qry.obs, phi.detach())
+            la_q, logp_q = self.actor_loss(qry.obs, phi.detach(), trust=self.cfg.trust_region == "every-context")
             la_s, logp_s = self.actor_loss(sup.obs, zero)
             la = la_q + la_s
             s.actor_opt.zero_grad(set_to_none=True)
@@ -222,7 +245,7 @@ def adapt_context(agent: ContextAgent, data: Batch, k: int, seed: int = 0) -> np
     """The deployment's adaptation: phi [C] after ``k`` inner steps on one task's transitions
     ``data`` ([B, *], e.g. one recorded sortie), deterministic given ``seed`` (the target
     actions' noise). k = 0 gives phi = 0."""
-    sup = Batch(*(x[None] for x in data))
+    sup = data.map(lambda x: x[None])
     gen = torch.Generator().manual_seed(int(seed))
     return agent.inner(sup, int(k), gen=gen)[0].numpy().astype(np.float32)
 
@@ -230,8 +253,9 @@ def adapt_context(agent: ContextAgent, data: Batch, k: int, seed: int = 0) -> np
 class _MissionStore:
     """Transitions by (generation, task, mission, slot): [G, T, M, L, *]."""
 
-    def __init__(self, g: int, t: int, m: int, length: int, n_obs: int, n_act: int) -> None:
+    def __init__(self, g: int, t: int, m: int, length: int, n_obs: int, n_act: int, n_fb: int = 0) -> None:
         shape = (g, t, m, length)
+        self.fb = torch.zeros(*shape, n_fb) if n_fb else None
         self.obs = torch.zeros(*shape, n_obs)
         self.act = torch.zeros(*shape, n_act)
         self.rew = torch.zeros(shape)
@@ -245,12 +269,14 @@ class _MissionStore:
         slot = torch.randint(0, self.length, (len(gen_idx), n), generator=rng)
         g, t = gen_idx[:, None].expand_as(slot), task_idx[:, None].expand_as(slot)
         return Batch(self.obs[g, t, mission, slot], self.act[g, t, mission, slot], self.rew[g, t, mission, slot],
-                     self.next_obs[g, t, mission, slot], self.done[g, t, mission, slot])
+                     self.next_obs[g, t, mission, slot], self.done[g, t, mission, slot],
+                     None if self.fb is None else self.fb[g, t, mission, slot])
 
     def mission(self, gen: int, mission: int) -> Batch:
         """Every task's whole mission ``mission`` of generation ``gen``: [T, L, *]."""
         return Batch(self.obs[gen, :, mission], self.act[gen, :, mission], self.rew[gen, :, mission],
-                     self.next_obs[gen, :, mission], self.done[gen, :, mission])
+                     self.next_obs[gen, :, mission], self.done[gen, :, mission],
+                     None if self.fb is None else self.fb[gen, :, mission])
 
 
 class CaviaTrainer:
@@ -270,12 +296,13 @@ class CaviaTrainer:
         torch.manual_seed(self.seed)
         self.env = make_env(cfg.n_tasks, self.seed)
         self.n_obs, self.n_act = int(self.env.obs_dim), int(self.env.act_dim)
-        self.agent = ContextAgent(self.n_obs, self.n_act, cfg)
+        self.n_fb = int(getattr(self.env, "feedback_dim", 0)) if cfg.feedback else 0
+        self.agent = ContextAgent(self.n_obs, self.n_act, cfg, self.n_fb)
         self.sample_tasks = sample_tasks
         self.task_rng = np.random.default_rng(self.seed + 7)
         self.gen = torch.Generator().manual_seed(self.seed + 1)
         self.store = _MissionStore(cfg.generations, cfg.n_tasks, cfg.task_missions, self.n_slots,
-                                   self.n_obs, self.n_act)
+                                   self.n_obs, self.n_act, self.n_fb)
         self.warm_fn = warm
         self.warm_stats: dict[str, float] | None = None if warm is not None else {}
         self.env_steps = self.updates = self.episodes = 0
@@ -312,6 +339,8 @@ class CaviaTrainer:
         s = self.slot
         st.obs[g, :, m, s], st.act[g, :, m, s], st.rew[g, :, m, s] = self.obs, act, r
         st.next_obs[g, :, m, s], st.done[g, :, m, s] = nxt, done.float()
+        if st.fb is not None:
+            st.fb[g, :, m, s] = info["feedback"]
         self._ep["ret"] += r
         if "metrics" in info:
             self._ep["feas"] += float(info["metrics"].feasible.float().mean())
@@ -352,7 +381,8 @@ class CaviaTrainer:
     def state_dict(self) -> dict[str, Any]:
         st = self.store
         return {"agent": self.agent.state_dict(),
-                "store": {k: getattr(st, k).clone() for k in ("obs", "act", "rew", "next_obs", "done", "complete")},
+                "store": {k: getattr(st, k).clone() for k in ("obs", "act", "rew", "next_obs", "done", "complete", "fb")
+                          if getattr(st, k) is not None},
                 "env_steps": self.env_steps, "updates": self.updates, "episodes": self.episodes,
                 "generation": self.generation, "gen": self.gen.get_state(),
                 "task_rng": self.task_rng.bit_generator.state, "torch_rng": torch.get_rng_state()}
@@ -371,7 +401,7 @@ class CaviaTrainer:
 
 
 def clone_agent(agent: ContextAgent) -> ContextAgent:
-    other = ContextAgent(agent.n_obs, agent.n_act, agent.cfg)
+    other = ContextAgent(agent.n_obs, agent.n_act, agent.cfg, agent.n_fb)
     other.load_state_dict(copy.deepcopy(agent.state_dict()), optimizers=False)
     if agent.sac.reference is not None:
         other.sac.reference = copy.deepcopy(agent.sac.reference)
@@ -431,10 +461,11 @@ def evaluate_context(agent: ContextAgent, params: Any, tasks: list[Any], action_
     rows = []
     for _ in range(params.flight.n_slots):
         act = agent.act(obs, zero, deterministic=not explore_support)
-        nxt, r, done, _ = env.step(act)
-        rows.append((obs, act, r, nxt, done.float()))
+        nxt, r, done, info = env.step(act)
+        rows.append((obs, act, r, nxt, done.float(), info["feedback"] if agent.n_fb else r))
         obs = nxt
-    sup = Batch(*(torch.stack([row[j] for row in rows], 1) for j in range(5)))
+    cols = [torch.stack([row[j] for row in rows], 1) for j in range(6)]
+    sup = Batch(cols[0], cols[1], cols[2], cols[3], cols[4], cols[5] if agent.n_fb else None)
     phi = agent.inner(sup, int(k), gen=torch.Generator().manual_seed(seed)) if k > 0 else zero
     out = {}
     for name, ctx in (("k0", zero), ("adapted", phi)):

@@ -26,6 +26,12 @@ class Batch(NamedTuple):
     rew: torch.Tensor  # [..., B]
     next_obs: torch.Tensor  # [..., B, O]
     done: torch.Tensor  # [..., B] 1.0 where the episode ended after this transition
+    fb: torch.Tensor | None = None  # [..., B, K] the receivers' feedback (vlc.env.spaces.receiver_feedback)
+
+    def map(self, f: Any) -> Batch:
+        """``f`` applied to every field that is present."""
+        fb = None if self.fb is None else f(self.fb)
+        return Batch(f(self.obs), f(self.act), f(self.rew), f(self.next_obs), f(self.done), fb)
 
 
 def mlp(n_in: int, n_out: int, hidden: tuple[int, ...]) -> nn.Sequential:

@@ -103,7 +103,7 @@ def meta_update(agent: SACAgent, sup: Batch, qry: Batch, cfg: MetaSACConfig,
 
     with torch.no_grad():  # Bellman targets of both levels from the global actor and target critics
         def flat(b: Batch) -> Batch:
-            return Batch(*(x.reshape(-1, *x.shape[2:]) for x in b))
+            return b.map(lambda x: x.reshape(-1, *x.shape[2:]))
         y_sup = agent.critic_targets(flat(sup)).reshape(t, bs)
         y_qry = agent.critic_targets(flat(qry)).reshape(t, -1)
 

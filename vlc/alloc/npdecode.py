@@ -54,7 +54,7 @@ def _np_decode(raw: np.ndarray, h_hat: np.ndarray, c: EnvConstants, action_mode:
     if action_mode == "orbit-residual":
         if obs is None:
             raise ValueError("the orbit-residual action needs the observation")
-        gamma = c.sinr_min * margin_factor_db(np.asarray(raw[n + ORBIT_DIMS:], float))
+        gamma = c.sinr_min * margin_factor_db(np.asarray(raw[n + ORBIT_DIMS:], float), c.margin_floor_db)
         w, order = common_beam_np(h_hat, mask, gamma, c.beam, votes)
         return w * mask[:, None], mask, _orbit_wish_np(raw[n:n + ORBIT_DIMS], obs, c), order
     v = raw[n:n + 3] * vmax

@@ -65,16 +65,19 @@ def residual_for(circle: Circle, params: SystemParams, base: OrbitBase | None = 
     return np.clip(a, -1.0, 1.0)
 
 
-def margin_raw(margin_db: float) -> float:
-    """The raw margin entry of ``margin_db`` (vlc/env/orbit.py ``margin_factor_db``)."""
-    return float(np.clip(margin_db / MARGIN_RANGE_DB, -1.0, 1.0))
+def margin_raw(margin_db: float, floor_db: float = -MARGIN_RANGE_DB) -> float:
+    """The raw margin entry of ``margin_db`` (vlc/env/orbit.py ``margin_factor_db`` with the
+    profile's ``floor_db``, :func:`vlc.env.orbit.margin_floor_db`)."""
+    return float(np.clip(margin_db / (MARGIN_RANGE_DB if margin_db >= 0 else -floor_db), -1.0, 1.0))
 
 
 def informed_margin_raw(delta_true: float, params: SystemParams) -> float:
     """The margin entry for a CSI error bound ``delta_true`` instead of the profile's design
     bound (module docstring)."""
+    from vlc.env.orbit import margin_floor_db
+
     d_nom = params.optics.csi_error_rel
-    return margin_raw(20.0 * np.log10((1.0 + delta_true) / (1.0 + d_nom)))
+    return margin_raw(20.0 * np.log10((1.0 + delta_true) / (1.0 + d_nom)), margin_floor_db(params))
 
 
 def full_action(circle: Circle, params: SystemParams, margin: float = 0.0) -> np.ndarray:
@@ -116,6 +119,14 @@ class ResidualAllocator:
 WIND_TABLES: dict[tuple[str, int], tuple[tuple[float, Circle], ...]] = {
     ("field", 10): ((2.0, Circle(12.0, 5.0, 6.0)), (4.0, Circle(10.0, 5.0, 3.0)), (math.inf, Circle(1.0, 0.0, 0.0))),
     ("field", 20): ((4.0, Circle(14.0, 6.0, 6.0)), (math.inf, Circle(1.0, 0.0, 3.0))),
+    # benchmarks/field_bound.py --profile field-ambient --task-seed 2020 (docs/field_ambient_bound_seed2020.json)
+    ("field-ambient", 10): ((2.0, Circle(14.0, 6.0, 6.0)), (4.0, Circle(10.0, 5.0, 3.0)), (math.inf, Circle(1.0, 0.0, 0.0))),
+    ("field-ambient", 20): ((2.0, Circle(14.0, 6.0, 6.0)), (4.0, Circle(14.0, 6.0, 6.0)), (math.inf, Circle(1.0, 0.0, 3.0))),
+}
+# The SINR margin [dB] of each bin's circle where it is not 0 (the same benchmark's "wind_aware_margins_db")
+WIND_MARGINS_DB: dict[tuple[str, int], tuple[float, ...]] = {
+    ("field-ambient", 10): (-3.0, 0.0, 0.0),
+    ("field-ambient", 20): (-3.0, 0.0, 0.0),
 }
 
 
@@ -126,12 +137,23 @@ class WindAwareOrbit:
 
     name = "orbit-wind"
 
-    def __init__(self, params: SystemParams, table: tuple[tuple[float, Circle], ...] | None = None) -> None:
+    def __init__(self, params: SystemParams, table: tuple[tuple[float, Circle], ...] | None = None,
+                 margins: list[float] | None = None) -> None:
+        """``margins``: the raw margin entry flown in each bin (default 0: greedy's targets)."""
         table = table if table is not None else WIND_TABLES.get((params.name, params.led.n_leds))
         if not table:
             raise ValueError(f"no wind-aware orbit table for profile {params.name!r}, N={params.led.n_leds}")
         self.params, self.table = params, tuple(table)
-        self._allocs = [ResidualAllocator(params, full_action(c, params), name=self.name) for _, c in self.table]
+        if margins is None:
+            from vlc.env.orbit import margin_floor_db
+
+            db = WIND_MARGINS_DB.get((params.name, params.led.n_leds), (0.0,) * len(self.table))
+            margins = [margin_raw(m, margin_floor_db(params)) for m in db]
+        margins = list(margins)
+        if len(margins) != len(self.table):
+            raise ValueError(f"WindAwareOrbit: {len(margins)} margins for {len(self.table)} wind bins")
+        self._allocs = [ResidualAllocator(params, full_action(c, params, m), name=self.name)
+                        for (_, c), m in zip(self.table, margins, strict=True)]
 
     def reset(self, seed: int | None = None) -> None:
         """Stateless."""

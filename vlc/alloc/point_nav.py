@@ -107,7 +107,7 @@ def returns_after(agent: Any, goals: list[np.ndarray], ks: tuple[int, ...], *, h
     out = {}
     for k in ks:
         sign = -1.0 if flip else 1.0
-        phi = torch.stack([sign * torch.as_tensor(adapt_context(agent, Batch(*(x[i] for x in data)), k, seed=i))
+        phi = torch.stack([sign * torch.as_tensor(adapt_context(agent, data.map(lambda x, i=i: x[i]), k, seed=i))
                            for i in range(n)]) if k > 0 else agent.zeros(n)
         obs = env.reset(goals)
         ret = torch.zeros(n)

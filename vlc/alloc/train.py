@@ -37,7 +37,7 @@ PRESETS = ("default", "smoke")
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--algo", choices=("sac", "meta-sac"), required=True, help="learning algorithm")
-    p.add_argument("--profile", default="physical", help="parameter profile (physical | paper | field)")
+    p.add_argument("--profile", default="physical", help="parameter profile (physical | paper | field | field-ambient)")
     p.add_argument("--leds", type=int, nargs="+", default=None,
                    help="number of LEDs N (default: the profile's); several values: a sweep")
     p.add_argument("--users", type=int, default=None, help="number of users K (default: the profile's)")
@@ -79,6 +79,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "orbit-wind, the circle looked up from the wind estimate; smoke: none)")
     p.add_argument("--bc-weight", type=float, default=None,
                    help="trust region around the warm-start clone in the actor loss (default 4.0; 0: none)")
+    p.add_argument("--trust-region", choices=("every-context", "unadapted"), default=None,
+                   help="meta-sac cavia: hold the actor to its clone at every context (default) or only "
+                        "unadapted (phi = 0), so that the adapted policy may leave it")
     p.add_argument("--actor-lr", type=float, default=None,
                    help="actor learning rate (default 3e-5 with the warm start: a slow drift from the clone)")
     p.add_argument("--updates-per-step", type=int, default=None,
@@ -89,7 +92,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def uses_cavia(args: argparse.Namespace) -> bool:
     """Whether meta-sac runs the context inner loop (--meta; default: on the field profile)."""
-    return args.algo == "meta-sac" and (args.meta == "cavia" or (args.meta is None and args.profile == "field"))
+    return args.algo == "meta-sac" and (args.meta == "cavia" or (args.meta is None and args.profile.startswith("field")))
 
 
 def _cavia_config(args: argparse.Namespace, common: dict[str, Any]) -> Any:
@@ -100,6 +103,10 @@ def _cavia_config(args: argparse.Namespace, common: dict[str, Any]) -> Any:
         extra["inner_steps"] = args.inner_steps
     if args.context_dim is not None:
         extra["context_dim"] = args.context_dim
+    if args.profile == "field-ambient":  # the receivers' feedback reaches the context (docs/field_ambient.md)
+        extra["feedback"] = True
+    if getattr(args, "trust_region", None) is not None:
+        extra["trust_region"] = args.trust_region
     if args.preset == "smoke":
         return CaviaConfig(n_tasks=8, meta_batch=4, support_size=32, query_size=32, generations=4,
                            updates_per_step=1, **common, **extra)
@@ -111,7 +118,7 @@ def _configs(args: argparse.Namespace) -> tuple[Any, int, int, int]:
     from vlc.alloc.meta_sac import MetaSACConfig
     from vlc.alloc.sac import SACConfig
 
-    if args.profile == "field" and args.action_mode is None:
+    if args.profile.startswith("field") and args.action_mode is None:
         args.action_mode = "orbit-residual"  # the field models act in the orbit demonstrator's terms
 
     mode: Any = args.action_mode or "structured"
@@ -125,7 +132,7 @@ def _configs(args: argparse.Namespace) -> tuple[Any, int, int, int]:
         steps, every, n_eval = 20_000, 10_000, 8
     else:
         # warm start from the orbit demonstrator, wider networks, critic-only updates first
-        default_demo = "orbit-wind" if args.profile == "field" else "orbit"
+        default_demo = "orbit-wind" if args.profile.startswith("field") else "orbit"
         common = {"action_mode": mode, "hidden": (128, 128), "warm_start": args.warm_start or default_demo,
                   "actor_delay": 800 if args.algo == "sac" else 300, "learning_starts": 2_048, "actor_lr": 3e-5,
                   "bc_weight": 4.0 if args.bc_weight is None else args.bc_weight,

@@ -19,6 +19,7 @@ from vlc.env.spaces import (
     decode_action,
     encode_observation,
     observation_dim,
+    receiver_feedback,
 )
 from vlc.env.tasks import Task, TaskBatch, sample_tasks
 from vlc.field import propulsion_power_field_w
@@ -50,6 +51,7 @@ class BatchedUavVlcEnv:
         self.action_mode: ActionMode = action_mode
         self.dtype = dtype
         self.obs_dim = observation_dim(params)
+        self.feedback_dim = params.comm.n_users  # info["feedback"] [B, K] (receiver_feedback)
         self.act_dim = action_dim(params, action_mode)
         self.gen = torch.Generator().manual_seed(int(seed))
         self.task_rng = np.random.default_rng(int(seed))
@@ -129,6 +131,14 @@ class BatchedUavVlcEnv:
                            user_pos_m=self.users[i].double().numpy(),
                            wind_estimate_m_s=None if wind is None else wind[i].double().numpy())
 
+    def noise_rel(self) -> torch.Tensor | None:
+        """The receivers' noise variance over the design sigma^2 [B] (field conditions with
+        ambient light), else None (the design noise)."""
+        cond = self.tasks.conditions if self.c.has_field and self.tasks is not None else None
+        if cond is None or bool((cond.noise_rel == 1.0).all()):
+            return None
+        return cond.noise_rel
+
     # -- dynamics
     def field_power(self, v: torch.Tensor) -> torch.Tensor | None:
         """This slot's propulsion power [B] flying the mean ground velocity ``v`` [B, 3] in the
@@ -187,9 +197,11 @@ class BatchedUavVlcEnv:
         m = evaluate_slot(self.h_true, self.h_hat, precoder_a.to(self.dtype), led_mask.to(self.dtype),
                           self.c.i_dc_a if i_dc_a is None else i_dc_a, self.params,
                           speed_m_s=speed, pos_m=self.pos, vel_m_s=v, prev_vel_m_s=self.vel_mean,
-                          next_pos_m=nxt, order=order, p_prop_w=self.field_power(v), validate=False)
+                          next_pos_m=nxt, order=order, p_prop_w=self.field_power(v),
+                          noise_rel=self.noise_rel(), validate=False)
         r = reward_from_metrics(m, self.c)
         info = {"metrics": m, "pos_m": self.pos, "vel_m_s": v, "v_wish_m_s": v_wish,
+                "feedback": receiver_feedback(m.rates_bit_s_hz, self.c),
                 "h_true": self.h_true, "h_hat": self.h_hat, "users_m": self.users,
                 "precoder_a": precoder_a, "led_mask": led_mask, "slot": self.slot}
         self.pos, self.vel, self.vel_mean = nxt, v_node, v

@@ -9,8 +9,10 @@ common-beam split on a circle around greedy's hover point. The action is a resid
   base, a = -1 the lower end (radius :data:`RADIUS_MIN_M`, speed 0: hover, climb base -
   CLIMB_RANGE_M), a = +1 the upper end (radius RADIUS_MAX_M, the planner's speed
   0.7 V_max, climb base + CLIMB_RANGE_M); the offsets span +-OFFSET_RANGE_M;
-- K SINR margins in dB, MARGIN_RANGE_DB a_k, on greedy's targets (0 at a = 0: greedy's own;
-  below 0 where the CSI is better than the design bound greedy's split assumes).
+- K SINR margins in dB on greedy's targets, piecewise linear: MARGIN_RANGE_DB a_k above 0,
+  :func:`margin_floor_db` |a_k| below (0 at a = 0: greedy's own; below 0 where the CSI or the
+  noise is better than the design greedy's split assumes: -MARGIN_RANGE_DB, or the darkest
+  sortie's noise ratio in dB on a profile with ambient light).
 
 Zero residual decodes exactly to the demonstrator (tests/vlc/env/test_orbit.py), numpy
 (the flight path: vlc/alloc/policy.py) and torch (:func:`orbit_velocity_torch`, training)
@@ -54,6 +56,9 @@ ORBIT_BASES: dict[tuple[str, int | None], OrbitBase] = {
     ("physical", None): OrbitBase(),
     ("field", 10): OrbitBase(radius_m=4.0, speed_m_s=3.0, climb_m=0.0),
     ("field", 20): OrbitBase(radius_m=4.0, speed_m_s=3.0, climb_m=3.0),
+    # the tuned orbits of benchmarks/field_bound.py --profile field-ambient (the same circles)
+    ("field-ambient", 10): OrbitBase(radius_m=4.0, speed_m_s=3.0, climb_m=0.0),
+    ("field-ambient", 20): OrbitBase(radius_m=4.0, speed_m_s=3.0, climb_m=3.0),
 }
 
 
@@ -79,11 +84,23 @@ def orbit_parameters(a: Any, base: OrbitBase, params: SystemParams) -> tuple[Any
     return radius, speed, climb, OFFSET_RANGE_M * a[..., 3:5]
 
 
-def margin_factor_db(a: Any) -> Any:
-    """SINR margin factor 10^(MARGIN_RANGE_DB a / 10) of raw entries a in [-1, 1]: 1 at a = 0."""
+def margin_floor_db(params: SystemParams) -> float:
+    """The margin at a = -1 [dB]: -MARGIN_RANGE_DB, or lower on a profile whose receivers'
+    noise ratio goes lower (10 log10 of the darkest sortie's, field-ambient: -20 dB), so that
+    the split can assume the noise a sortie really has."""
+    fr = params.field_ranges
+    lo = -MARGIN_RANGE_DB if fr is None else min(-MARGIN_RANGE_DB, 10.0 * math.log10(fr.noise_rel[0]))
+    return float(lo)
+
+
+def margin_factor_db(a: Any, floor_db: float = -MARGIN_RANGE_DB) -> Any:
+    """SINR margin factor 10^(m / 10) of raw entries a in [-1, 1], m = MARGIN_RANGE_DB a for
+    a >= 0 and -floor_db a below (:func:`margin_floor_db`): 1 at a = 0."""
     if isinstance(a, np.ndarray):
-        return np.power(10.0, MARGIN_RANGE_DB * np.clip(a, -1.0, 1.0) / 10.0)
-    return 10.0 ** (MARGIN_RANGE_DB * a.clamp(-1.0, 1.0) / 10.0)
+        x = np.clip(a, -1.0, 1.0)
+        return np.power(10.0, np.where(x >= 0, MARGIN_RANGE_DB * x, -floor_db * x) / 10.0)
+    x = a.clamp(-1.0, 1.0)
+    return 10.0 ** (torch.where(x >= 0, MARGIN_RANGE_DB * x, -floor_db * x) / 10.0)
 
 
 # ----------------------------------------------------------------------------- torch twin

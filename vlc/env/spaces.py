@@ -6,11 +6,12 @@ SINR margins on matched-filter beams)."""
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 
 from vlc._backend import (  # torch imported on first use: the spaces' sizes need no torch
+    is_torch,
     stable_argsort,
     torch,
 )
@@ -28,6 +29,7 @@ from vlc.env.orbit import (
     ORBIT_DIMS,
     OrbitBase,
     margin_factor_db,
+    margin_floor_db,
     orbit_base,
     orbit_parameters,
     orbit_velocity_torch,
@@ -63,6 +65,7 @@ class EnvConstants:
     beam: BeamLimits = field(repr=False)  # the common-beam split's limits (vlc/env/beam.py)
     has_field: bool = False  # field conditions (params.field_ranges): the wind estimate is observed
     orbit: OrbitBase = field(default_factory=OrbitBase)  # the orbit-residual action's base circle
+    margin_floor_db: float = -3.0  # the orbit-residual margin at a = -1 (vlc/env/orbit.py)
 
     @classmethod
     def from_params(cls, params: SystemParams) -> EnvConstants:
@@ -96,7 +99,8 @@ class EnvConstants:
                    home_m=tuple(float(x) for x in fl.home_m), lo_m=lo, hi_m=hi,  # type: ignore[arg-type]
                    half_extent_m=half, led_dirs=led_directions(n, o.led_tilt_deg),  # type: ignore[arg-type]
                    beam=BeamLimits.from_params(params, int(n_a), float(i_dc), swing),
-                   has_field=params.field_ranges is not None, orbit=orbit_base(params))
+                   has_field=params.field_ranges is not None, orbit=orbit_base(params),
+                   margin_floor_db=margin_floor_db(params))
 
 
 def field_power_envelope(params: SystemParams) -> tuple[np.ndarray, np.ndarray]:
@@ -114,6 +118,21 @@ def field_power_envelope(params: SystemParams) -> tuple[np.ndarray, np.ndarray]:
     lo = propulsion_power_field_w(np.linspace(0.0, params.flight.v_max_m_s + fr.wind_max_m_s, 2001),
                                   w_lo, fr.drag_area_m2[0], params.rotor)
     return hi, lo
+
+
+def receiver_feedback(rates: Any, c: EnvConstants) -> Any:
+    """What the receivers report of a slot [..., K]: each user's SINR over the R_min target
+    in tens of dB, log10(SINR / gamma) clipped to [-1, 2] (an unserved user -1), from its rate
+    (the rate model inverted). numpy or torch. The allocator does not observe it; Meta-SAC's
+    reward model predicts it on a recorded sortie (vlc/alloc/cavia.py ``feedback``), which is
+    how the sortie's receiver noise (field-ambient) reaches the context."""
+    shannon = c.params.comm.rate_model == "shannon"
+    if is_torch(rates):
+        q = (torch.exp2(rates) - 1.0) if shannon else (torch.exp2(2.0 * rates) - 1.0) * 2.0 * np.pi / np.e
+        return torch.log10(q.clamp_min(1e-30) / c.sinr_min).clamp(-1.0, 2.0)
+    r = np.asarray(rates, float)
+    q = (np.exp2(r) - 1.0) if shannon else (np.exp2(2.0 * r) - 1.0) * 2.0 * np.pi / np.e
+    return np.clip(np.log10(np.maximum(q, 1e-30) / c.sinr_min), -1.0, 2.0)
 
 
 def observation_dim(params: SystemParams) -> int:
@@ -246,7 +265,7 @@ def decode_action(raw: torch.Tensor, h_hat: torch.Tensor, c: EnvConstants,
         pos, vel, left, users = state
         radius, speed, climb, offset = orbit_parameters(raw[:, n:n + ORBIT_DIMS].to(pos.dtype), c.orbit, c.params)
         v_or = orbit_velocity_torch(pos, vel, left, users, radius, speed, climb, offset, c.params, c.orbit)
-        gamma = c.sinr_min * margin_factor_db(raw[:, n + ORBIT_DIMS:])
+        gamma = c.sinr_min * margin_factor_db(raw[:, n + ORBIT_DIMS:], c.margin_floor_db)
         w, order = common_beam_torch(h_clean, mask, gamma, c.beam, c.n_active, votes, clean=True)
         return w * mask[:, :, None], mask, v_or.to(raw.dtype), order
     v = raw[:, n:n + 3] * c.params.flight.v_max_m_s

@@ -106,7 +106,7 @@ def sample_task(rng: np.random.Generator | int, params: SystemParams) -> Task:
 class ConditionBatch:
     """The field conditions (:class:`vlc.field.FieldConditions`) of ``B`` tasks as torch
     tensors: weight_n [B] all-up weight, drag_area_m2 [B], wind_mean_m_s [B, 2],
-    wind_estimate_m_s [B, 2] (what the autopilot reports), csi_error_rel [B], and the gust
+    wind_estimate_m_s [B, 2] (what the autopilot reports), csi_error_rel [B], noise_rel [B], and the gust
     modes gust_omega [B, 2, M], gust_phase [B, 2, M], gust_axes [B, 2, 2], gust_amp [B]
     (FieldConditions._gust_modes), so that :meth:`wind_at` equals ``FieldConditions.wind_at``."""
 
@@ -115,6 +115,7 @@ class ConditionBatch:
     wind_mean_m_s: torch.Tensor
     wind_estimate_m_s: torch.Tensor
     csi_error_rel: torch.Tensor
+    noise_rel: torch.Tensor
     gust_omega: torch.Tensor
     gust_phase: torch.Tensor
     gust_axes: torch.Tensor
@@ -134,6 +135,7 @@ class ConditionBatch:
                    wind_mean_m_s=st([c.wind_mean_m_s for c in conds]),
                    wind_estimate_m_s=st([np.add(c.wind_mean_m_s, c.wind_estimate_error_m_s) for c in conds]),
                    csi_error_rel=st([c.csi_error_rel for c in conds]),
+                   noise_rel=st([c.noise_rel for c in conds]),
                    gust_omega=st([m[0] for m in modes]), gust_phase=st([m[1] for m in modes]),
                    gust_axes=st([m[2] for m in modes]),
                    gust_amp=st([c.gust_std_m_s * np.sqrt(2.0 / N_GUST_MODES) for c in conds]))

@@ -281,6 +281,7 @@ def _slot_record(slot: int, a: Allocation, m: Any, i: int, vel: Any, wind: Any) 
     return {"slot": slot, "policy_input": arr(a.policy_input), "action_raw": arr(a.action_raw),
             "p_prop_measured_w": float(m.p_prop_w[i]), "p_led_w": float(m.p_led_w[i]), "p_cir_w": float(m.p_cir_w[i]),
             "violation": arr(m.violation[i]), "feasible": bool(m.feasible[i]), "vel_m_s": arr(vel),
+            "rates_bit_s_hz": arr(m.rates_bit_s_hz[i]),
             "wind_estimate_m_s": arr(wind)}
 
 

@@ -5,16 +5,14 @@ recovering known values."""
 
 from __future__ import annotations
 
-import dataclasses
-
 import numpy as np
 import pytest
 import torch
 
+from tests.vlc.alloc.context_policy import save_context_policy
 from vlc.alloc.adapt import AdaptError, adapt_policy, reward_np, save_adapted, transitions
-from vlc.alloc.cavia import CaviaConfig, ContextAgent
 from vlc.alloc.orbit_fit import fit_airframe
-from vlc.alloc.policy import load_policy, save_policy
+from vlc.alloc.policy import load_policy
 from vlc.env import BatchedUavVlcEnv, EnvConstants, reward_from_metrics, sample_task
 from vlc.experiments.evaluate import evaluate_allocators
 from vlc.field import propulsion_power_field_w
@@ -30,16 +28,7 @@ def params():
 @pytest.fixture(scope="module")
 def policy_file(tmp_path_factory, params):
     """A small context policy (untrained weights: these tests are about the plumbing)."""
-    env = BatchedUavVlcEnv(params, 1, action_mode="orbit-residual")
-    cfg = CaviaConfig(hidden=(32, 32), context_dim=4, action_mode="orbit-residual")
-    torch.manual_seed(0)
-    agent = ContextAgent(env.obs_dim, env.act_dim, cfg)
-    path = tmp_path_factory.mktemp("pol") / "ctx.pt"
-    save_policy(path, agent.actor, params, algo="meta-sac", action_mode="orbit-residual", hidden=cfg.hidden,
-                critic=agent.sac.critic, log_alpha=0.0, context=np.zeros(4),
-                extra={"reward_model": agent.reward_model.state_dict(), "log_beta": agent.log_beta.detach(),
-                       "cavia": {k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(cfg).items()}})
-    return path
+    return save_context_policy(tmp_path_factory.mktemp("pol") / "ctx.pt", params)
 
 
 @pytest.fixture(scope="module")

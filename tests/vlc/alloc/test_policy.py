@@ -17,7 +17,7 @@ from vlc.alloc.policy import (
 )
 from vlc.alloc.types import Allocator
 from vlc.env import BatchedUavVlcEnv, action_dim, observation_dim
-from vlc.params import profile
+from vlc.params import SystemParams, profile
 
 
 @pytest.fixture(scope="module")
@@ -138,14 +138,15 @@ def test_committed_models_load_for_their_parameters(params):
     files = sorted(MODELS_DIR.glob("*_n*_k*.pt"))
     assert files, "no committed models"
     for f in files:
-        m = re.fullmatch(r"(meta-sac|sac)_(physical|paper|field)_n(\d+)_k(\d+)(_s\d+)?", f.stem)
+        m = re.fullmatch(r"(meta-sac|sac)_(physical|paper|field|field-ambient)_n(\d+)_k(\d+)(_s\d+)?", f.stem)
         assert m is not None, f"unexpected model file name {f.name}"
         algo, prof, n, k = m.group(1), m.group(2), int(m.group(3)), int(m.group(4))
         p = profile(prof).with_(led={"n_leds": n}, comm={"n_users": k})
         pol = load_policy(f, p)
         assert pol.algo == algo
         blob = torch.load(f, map_location="cpu", weights_only=True)
-        assert blob["params"] == p.to_dict(), f"{f.name} was trained with other parameters"
+        # read as this code reads it: a parameter added since the file was written takes its default
+        assert SystemParams.from_dict(blob["params"]).to_dict() == p.to_dict(), f"{f.name} was trained with other parameters"
 
 
 @pytest.mark.parametrize("mode", ["structured", "full"])

@@ -61,8 +61,8 @@ def test_first_order_meta_gradient_is_query_gradient_at_adapted_critic():
     agent = SACAgent(n_obs, n_act, cfg)
     sup, qry = _toy_batches(n_obs, n_act)
     with torch.no_grad():
-        y_s = agent.critic_targets(Batch(*(x.reshape(-1, *x.shape[2:]) for x in sup))).reshape(3, -1)
-        y_q = agent.critic_targets(Batch(*(x.reshape(-1, *x.shape[2:]) for x in qry))).reshape(3, -1)
+        y_s = agent.critic_targets(sup.map(lambda x: x.reshape(-1, *x.shape[2:]))).reshape(3, -1)
+        y_q = agent.critic_targets(qry.map(lambda x: x.reshape(-1, *x.shape[2:]))).reshape(3, -1)
     # reference by hand, task by task with plain autograd
     ref = {k: torch.zeros_like(v) for k, v in agent.critic.named_parameters()}
     for t in range(3):
