@@ -31,7 +31,7 @@ from typing import Any
 #: the per-run files (tests/vlc/experiments/test_sweeps.py checks the parser has no other)
 TRAIN_KEYS = ("algo", "profile", "users", "steps", "preset", "action_mode", "eval_every", "eval_tasks",
               "time_limit", "cpu_limit", "second_order", "meta", "inner_steps", "context_dim", "warm_start",
-              "bc_weight", "actor_lr", "updates_per_step")
+              "bc_weight", "actor_lr", "updates_per_step", "trust_region")
 
 
 def model_name(algo: str, profile_name: str, n_leds: int, n_users: int, seed: int) -> str:

@@ -87,7 +87,7 @@ def test_context_inner_step_descends(inner_loss):
     assert float(phi.norm()) > 0.0
 
     def loss(p: torch.Tensor) -> float:
-        return float(agent.inner_loss(b, p.detach(), torch.Generator().manual_seed(2)).sum())
+        return float(agent.inner_loss(b, p.detach(), torch.Generator().manual_seed(2)).sum().detach())
 
     assert loss(phi) < loss(torch.zeros_like(phi)) < loss(-phi)  # the step descends; its reverse ascends
 
