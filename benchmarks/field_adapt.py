@@ -64,12 +64,11 @@ def run_n(n: int, args: argparse.Namespace) -> dict[str, Any]:
         "orbit-fit (K = 1)": [evaluate("orbit-fit", p, args.tasks, ts, adapt=1).per_task],
     }
     g_ref = None
-    stem = args.profile.replace("-", "_") + "_bound"
-    bound = ROOT / "docs" / (f"{stem}.json" if ts == 0 else f"{stem}_seed{ts}.json")
-    if args.profile == "field" and ts != 0:
-        bound = ROOT / "docs" / f"field_bound_seed{ts}.json"
+    from field_bound import bound_stem
+
+    bound = ROOT / "docs" / f"{bound_stem(args.profile, ts)}.json"
     if not bound.is_file():  # G of task seed 0 as the reference
-        bound = ROOT / "docs" / f"{stem}.json"
+        bound = ROOT / "docs" / f"{bound_stem(args.profile, 0)}.json"
     if bound.is_file():
         bts = int(json.loads(bound.read_text())["results"][0].get("task_seed", 0))
         for r in json.loads(bound.read_text())["results"]:
@@ -212,7 +211,7 @@ def main(argv: list[str] | None = None) -> int:
         lines += ls
         out["results"].append({"n_leds": n, "summary": summ, "per_task": res["rows"], "wall_s": res["wall_s"]})
     args.out.mkdir(parents=True, exist_ok=True)
-    name = "field_adapt" if args.profile == "field" else args.profile.replace("-", "_") + "_adapt"
+    name = args.profile.replace("-", "_") + "_adapt"
     (args.out / f"{name}.json").write_text(json.dumps(out, indent=1))
     (args.out / f"{name}.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))

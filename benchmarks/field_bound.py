@@ -42,6 +42,12 @@ WIND_BINS = (0.0, 2.0, 4.0, 6.0, 8.0, np.inf)
 CLIMBS = (0.0, 3.0, 6.0, 9.0)
 
 
+def bound_stem(profile_name: str, task_seed: int) -> str:
+    """The file stem of the bound of ``profile_name`` on task seed ``task_seed`` in docs/:
+    <profile>_bound[_seed<S>] (field_bound_seed2020, field_ambient_bound)."""
+    return profile_name.replace("-", "_") + "_bound" + ("" if task_seed == 0 else f"_seed{task_seed}")
+
+
 def tuning_tasks(params, n):  # type: ignore[no-untyped-def]
     from vlc.env import sample_tasks
 
@@ -156,9 +162,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if args.margins is None:
         args.margins = [0.0] if args.profile == "field" else [0.0, -3.0, -6.0, -10.0, -15.0, -20.0]
-    stem = args.profile.replace("-", "_") + "_bound" + ("" if args.task_seed == 0 else f"_seed{args.task_seed}")
-    if args.profile == "field" and args.task_seed != 0:
-        stem = f"field_bound_seed{args.task_seed}"  # the committed name
+    stem = bound_stem(args.profile, args.task_seed)
     when = f"{dt.datetime.now(dt.UTC):%Y-%m-%d %H:%M} UTC"
     out = {"command": "python benchmarks/field_bound.py " + " ".join(argv if argv is not None else sys.argv[1:]),
            "date": when, "results": [run_n(n, args) for n in args.leds]}

@@ -151,9 +151,10 @@ def sinr(h_true: Any, precoder_a: Any, led_mask: Any, comm: CommParams, optics: 
     # float32 squares of ~1e-9 A amplitudes out of the denormal range)
     amp: Any = math.sqrt(c / comm.noise_var_a2)
     if noise_rel is not None:  # sigma'^2 = noise_rel sigma^2: the amplitudes in units of sigma'
-        rel = noise_rel if is_torch(noise_rel) or not tm else torch.as_tensor(noise_rel, dtype=w.dtype)
-        amp = amp / (rel ** 0.5 if tm else np.sqrt(np.asarray(rel, dtype=float)))
-        amp = amp[..., None, None] if getattr(amp, "ndim", 0) else amp
+        rel = torch.as_tensor(noise_rel, dtype=w.dtype, device=w.device) if tm else np.asarray(noise_rel, dtype=float)
+        amp = amp / rel**0.5
+        if rel.ndim:  # per element of the batch: over the [K, N] x [N, K] product
+            amp = amp[..., None, None]
     noise = 1.0
     k = shape_of(h_true)[-2]
     if by_position:

@@ -314,8 +314,8 @@ def load_policy(path: str | Path, params: SystemParams | None = None) -> PolicyA
     n_in = blob["n_obs"] + (0 if context is None else len(context))
     # compared through the saved parameters as this code reads them: a parameter added since
     # the file was written takes its default there (field_ranges.noise_rel), not a difference
-    if params is not None and plain(params.to_dict()) != plain(saved.to_dict()):
-        diff = _param_diff(plain(saved.to_dict()), plain(params.to_dict()))
+    if params is not None and (want := plain(params.to_dict())) != (had := plain(saved.to_dict())):
+        diff = _param_diff(had, want)
         if (str(path), diff) not in _warned_params:  # once per file and difference, not per load
             _warned_params.add((str(path), diff))
             log.warning("%s was trained with other parameters (%s); using it anyway", path, diff)

@@ -51,7 +51,8 @@ class BatchedUavVlcEnv:
         self.action_mode: ActionMode = action_mode
         self.dtype = dtype
         self.obs_dim = observation_dim(params)
-        self.feedback_dim = params.comm.n_users  # info["feedback"] [B, K] (receiver_feedback)
+        # info["feedback"] [B, K] (receiver_feedback) on the field profiles, where it can tell a sortie
+        self.feedback_dim = params.comm.n_users if self.c.has_field else 0
         self.act_dim = action_dim(params, action_mode)
         self.gen = torch.Generator().manual_seed(int(seed))
         self.task_rng = np.random.default_rng(int(seed))
@@ -62,6 +63,7 @@ class BatchedUavVlcEnv:
         self.wish_limits = (None if (fl.plan_speed_fraction, fl.plan_accel_fraction) == (1.0, 1.0)
                             else (fl.v_max_m_s * fl.plan_speed_fraction, fl.a_max_m_s2 * fl.plan_accel_fraction))
         self.tasks: TaskBatch | None = None
+        self.noise_rel: torch.Tensor | None = None  # set by reset()
         self.slot = 0
 
     # -- state
@@ -80,6 +82,10 @@ class BatchedUavVlcEnv:
         if tb.user_pos0_m.shape[1] != self.c.n_users:
             raise ValueError(f"tasks have K={tb.user_pos0_m.shape[1]} users, params say {self.c.n_users}")
         self.tasks = tb
+        # the receivers' noise over the design sigma^2 [B] (field conditions with ambient light), else
+        # None: the design noise
+        cond = tb.conditions if self.c.has_field else None
+        self.noise_rel = None if cond is None or bool((cond.noise_rel == 1.0).all()) else cond.noise_rel
         self.slot = 0
         self.pos = tb.uav_start_m.clone()
         self.vel = torch.zeros(self.n_envs, 3, dtype=self.dtype)  # node velocity (what the autopilot reports)
@@ -130,14 +136,6 @@ class BatchedUavVlcEnv:
                            uav_vel_m_s=vel[i].double().numpy(), slots_left=int(left[i]),
                            user_pos_m=self.users[i].double().numpy(),
                            wind_estimate_m_s=None if wind is None else wind[i].double().numpy())
-
-    def noise_rel(self) -> torch.Tensor | None:
-        """The receivers' noise variance over the design sigma^2 [B] (field conditions with
-        ambient light), else None (the design noise)."""
-        cond = self.tasks.conditions if self.c.has_field and self.tasks is not None else None
-        if cond is None or bool((cond.noise_rel == 1.0).all()):
-            return None
-        return cond.noise_rel
 
     # -- dynamics
     def field_power(self, v: torch.Tensor) -> torch.Tensor | None:
@@ -198,12 +196,13 @@ class BatchedUavVlcEnv:
                           self.c.i_dc_a if i_dc_a is None else i_dc_a, self.params,
                           speed_m_s=speed, pos_m=self.pos, vel_m_s=v, prev_vel_m_s=self.vel_mean,
                           next_pos_m=nxt, order=order, p_prop_w=self.field_power(v),
-                          noise_rel=self.noise_rel(), validate=False)
+                          noise_rel=self.noise_rel, validate=False)
         r = reward_from_metrics(m, self.c)
         info = {"metrics": m, "pos_m": self.pos, "vel_m_s": v, "v_wish_m_s": v_wish,
-                "feedback": receiver_feedback(m.rates_bit_s_hz, self.c),
                 "h_true": self.h_true, "h_hat": self.h_hat, "users_m": self.users,
                 "precoder_a": precoder_a, "led_mask": led_mask, "slot": self.slot}
+        if self.feedback_dim:
+            info["feedback"] = receiver_feedback(m.rates_bit_s_hz, self.c)
         self.pos, self.vel, self.vel_mean = nxt, v_node, v
         self.slot += 1
         done = torch.full((self.n_envs,), self.slot >= self.params.flight.n_slots)
